@@ -1,0 +1,45 @@
+# The two commands of the README: `make repro` (set up + rebuild everything, paper profile) and
+# `make test` (set up + lint + tests). The venv is (re)installed only when pyproject.toml changed.
+PYTHON ?= python3
+VENV   := .venv
+BIN    := $(VENV)/bin
+# torch first, pinned: 2.13.0 is the CPU build that lies on this machine's disk; any other
+# spec would pull a multi-GB CUDA build from the registry.
+TORCH  := torch==2.13.0
+RUNTIME_STAMP := $(VENV)/.mfm-runtime
+DEV_STAMP     := $(VENV)/.mfm-dev
+
+.PHONY: repro smoke test lint bench clean-venv
+.DEFAULT_GOAL := test
+
+$(BIN)/python:
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+
+$(RUNTIME_STAMP): pyproject.toml | $(BIN)/python
+	$(BIN)/pip install --quiet $(TORCH)
+	$(BIN)/pip install --quiet -e . --config-settings editable_mode=compat
+	touch $@
+
+$(DEV_STAMP): pyproject.toml $(RUNTIME_STAMP)
+	$(BIN)/pip install --quiet -e '.[dev,dask]' --config-settings editable_mode=compat
+	touch $@
+
+repro: $(RUNTIME_STAMP)
+	$(BIN)/mfm run --profile paper
+
+smoke: $(RUNTIME_STAMP)
+	$(BIN)/mfm run --profile smoke
+
+lint: $(DEV_STAMP)
+	$(BIN)/ruff check pipeline stages tests benchmarks
+
+test: $(DEV_STAMP)
+	$(BIN)/ruff check pipeline stages tests benchmarks
+	$(BIN)/python -m pytest $(PYTEST_ARGS)
+
+bench: $(DEV_STAMP)
+	$(BIN)/python benchmarks/run_all.py
+
+clean-venv:
+	rm -rf $(VENV)

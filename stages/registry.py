@@ -1,0 +1,6 @@
+"""The pipeline's stages: importing this module registers every stage.
+
+The engine imports the module named by ``[mfm] registry`` in params.toml (this one). Each
+domain's stage declarations live in their own module, imported below, so editing one domain's
+code never changes another domain's code hash.
+"""
