@@ -1,0 +1,290 @@
+"""The ``mfm`` command line (also ``python -m pipeline``).
+
+Exit status: 0 success; 1 a stage failed, something is stale (``status``) or differs
+(``verify``); 2 a usage or workspace error (printed without a traceback).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+from .errors import MFMError
+
+
+def _common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--profile", help="params profile (default: the last run's, else params.toml)")
+    p.add_argument("--set", dest="overrides", action="append", default=None, metavar="KEY=VALUE",
+                   help="override a params key (TOML value: 3, 1e-4, true, \"s\", [1, 2])")
+    p.add_argument("-C", "--workspace", type=Path, default=None,
+                   help="workspace folder (default: the nearest one holding params.toml)")
+
+
+def _parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="mfm", description=__doc__.splitlines()[0])
+    sub = ap.add_subparsers(dest="cmd", required=True)
+
+    r = sub.add_parser("run", help="bring stages up to date (default: all)")
+    r.add_argument("targets", nargs="*", help="stage names, declarations or globs")
+    _common(r)
+    r.add_argument("--force", action="store_true",
+                   help="rerun the targets even if up to date (a recording stage only when named)")
+    r.add_argument("--downstream", action="store_true", help="also every stage that needs a target")
+    r.add_argument("--dry-run", action="store_true", help="say what would run and why")
+    r.add_argument("-j", "--jobs", type=int, default=1, help="independent stages run at once")
+    r.add_argument("-k", "--keep-going", action="store_true",
+                   help="after a failure, finish the stages that do not depend on it")
+    r.add_argument("--executor", default=None,
+                   help="where ctx.map fans out: process (default) or dask://HOST:PORT")
+    r.add_argument("--workers", type=int, default=None,
+                   help="processes for ctx.map (default: CPU count)")
+
+    s = sub.add_parser("status", help="what is stale and why (exit 1 when anything is)")
+    s.add_argument("targets", nargs="*")
+    _common(s)
+    s.add_argument("-q", "--quiet", action="store_true", help="print nothing, only the exit code")
+
+    d = sub.add_parser("dag", help="the stage graph")
+    d.add_argument("targets", nargs="*")
+    _common(d)
+    d.add_argument("--mermaid", action="store_true", help="Mermaid flowchart instead of text")
+
+    sh = sub.add_parser("show", help="params, inputs, outputs, metrics and timing of a stage")
+    sh.add_argument("stage")
+    _common(sh)
+
+    v = sub.add_parser("verify", help="recompute in a scratch workspace and compare with the lock")
+    v.add_argument("targets", nargs="*")
+    v.add_argument("-C", "--workspace", type=Path, default=None)
+    v.add_argument("-j", "--jobs", type=int, default=1)
+    v.add_argument("--executor", default=None)
+    v.add_argument("--workers", type=int, default=None)
+    v.add_argument("--keep", action="store_true", help="keep the scratch workspace")
+
+    df = sub.add_parser("diff", help="params and metrics against another lock file or git revision")
+    df.add_argument("other", help="a lock file, or a git revision (its params.toml and lock)")
+    df.add_argument("-C", "--workspace", type=Path, default=None)
+    return ap
+
+
+def _layout(args: argparse.Namespace):
+    from .workspace import Layout, find_root
+
+    return Layout.at(find_root(args.workspace))
+
+
+def _engine(args: argparse.Namespace, lock_defaults: bool, **kw: Any):
+    from .runner import Engine
+
+    return Engine(_layout(args), profile=args.profile, overrides=args.overrides,
+                  lock_defaults=lock_defaults, **kw)
+
+
+def _fmt_s(x: float | None) -> str:
+    if x is None:
+        return "-"
+    return f"{x:.2f} s" if x < 120 else f"{x / 60:.1f} min"
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    eng = _engine(args, lock_defaults=False, executor=args.executor, workers=args.workers)
+    extra = f", --set {' '.join(args.overrides)}" if args.overrides else ""
+    print(f"profile {eng.params.profile}{extra}", file=sys.stderr)
+    rep = eng.run(args.targets, jobs=max(1, args.jobs), force=args.force,
+                  downstream=args.downstream, keep_going=args.keep_going, dry_run=args.dry_run)
+    if not args.dry_run:
+        w = max([len(o.name) for o in rep.outcomes] + [5])
+        print(f"\n{'stage':<{w}}  {'result':<10}  {'wall':>9}  {'peak MB':>8}")
+        for o in rep.outcomes:
+            peak = f"{o.peak_mb:.0f}" if o.peak_mb is not None else "-"
+            wall = _fmt_s(o.wall_s) if o.result in ("ran", "failed") else "-"
+            print(f"{o.name:<{w}}  {o.result:<10}  {wall:>9}  {peak:>8}")
+        counts: dict[str, int] = {}
+        for o in rep.outcomes:
+            counts[o.result] = counts.get(o.result, 0) + 1
+        summary = ", ".join(f"{v} {k}" for k, v in sorted(counts.items()))
+        print(f"{len(rep.outcomes)} stages ({summary or 'none'}) in {_fmt_s(rep.wall_s)}")
+    if rep.failed:
+        logs = ", ".join(str(eng.layout.log(n)) for n in rep.failed)
+        print(f"mfm: failed: {', '.join(rep.failed)} (log: {logs})", file=sys.stderr)
+        return 1
+    return 0
+
+
+def cmd_status(args: argparse.Namespace) -> int:
+    from .runner import BLOCKED, FROZEN, UP_TO_DATE
+
+    eng = _engine(args, lock_defaults=True)
+    decisions = eng.status(args.targets)
+    stale = [d for d in decisions if d.state not in (UP_TO_DATE, FROZEN)]
+    if not args.quiet:
+        src = "" if args.profile else " (from the last run)" if eng.lock.get("profile") else ""
+        sets = "".join(f" --set {k}={json.dumps(v)}" for k, v in eng.params.overrides.items())
+        print(f"profile {eng.params.profile}{src}{sets}")
+        for d in decisions:
+            if d.state == FROZEN and d.reasons:
+                print(f"frozen  {d.name}: {'; '.join(d.reasons)}")
+            elif d.state == BLOCKED:
+                print(f"stale   {d.name}: {'; '.join(d.reasons)}")
+            elif d.state not in (UP_TO_DATE, FROZEN):
+                how = " (restorable from the run-cache)" if d.state == "restore" else ""
+                print(f"stale   {d.name}: {'; '.join(d.reasons)}{how}")
+        n = len(decisions)
+        print(f"{n - len(stale)} of {n} stages up to date" if stale
+              else f"all {n} stages up to date")
+    return 1 if stale else 0
+
+
+def cmd_dag(args: argparse.Namespace) -> int:
+    from .dag import render_mermaid, render_text
+
+    eng = _engine(args, lock_defaults=True)
+    names = eng.graph.select(args.targets)
+    print(render_mermaid(eng.graph, names) if args.mermaid else render_text(eng.graph, names))
+    return 0
+
+
+def cmd_show(args: argparse.Namespace) -> int:
+    eng = _engine(args, lock_defaults=True)
+    hits = eng.graph.match_targets([args.stage])
+    for name in [n for n in eng.graph.order if n in hits]:
+        st = eng.graph.stages[name]
+        entry = eng.lock["stages"].get(name)
+        print(f"stage {name}{' [recording]' if st.recording else ''}")
+        if st.decl.doc:
+            print(f"  {st.decl.doc}")
+        print(f"  function: {st.module}.{st.func.__qualname__}")
+        print(f"  inputs:   {', '.join(st.upstream) or '-'}")
+        print(f"  deps:     {', '.join(st.deps) or '-'}")
+        base = eng.layout.raw if st.recording else eng.layout.view(name)
+        print(f"  outputs:  {base}/ " + ", ".join(st.outputs))
+        print("  params:")
+        for k, v in eng.params.select(st.params, name).items():
+            print(f"    {k} = {json.dumps(v)}")
+        if entry is None:
+            print("  never run")
+            continue
+        print(f"  key:      {entry.get('key')}")
+        restored = " (restored from the run-cache)" if entry.get("restored") else ""
+        print(f"  ran at:   {entry.get('ran_at')}, wall {_fmt_s(entry.get('wall_time_s'))}, "
+              f"peak {entry.get('peak_memory_mb')} MB{restored}")
+        total = sum(o["size"] for o in entry["outputs"].values())
+        print(f"  files:    {len(entry['outputs'])} ({total / 1e6:.2f} MB)")
+        if entry.get("metrics"):
+            print("  metrics:")
+            for k, v in sorted(entry["metrics"].items()):
+                print(f"    {k} = {json.dumps(v)}")
+        env = entry.get("env") or {}
+        if env:
+            print(f"  env:      python {env.get('python')}, torch {env.get('torch')}, numpy "
+                  f"{env.get('numpy')}, threads {env.get('threads')}, {env.get('cpu')}")
+    return 0
+
+
+def cmd_verify(args: argparse.Namespace) -> int:
+    from .verify import verify
+
+    ok, lines = verify(_layout(args), args.targets, jobs=max(1, args.jobs),
+                       executor=args.executor, workers=args.workers, keep=args.keep)
+    print("\n".join(lines))
+    print("verify: all outputs identical" if ok else "verify: outputs differ (see above)")
+    return 0 if ok else 1
+
+
+def _load_other(arg: str, root: Path) -> tuple[dict[str, Any] | None, dict[str, Any] | None, str]:
+    """(lock, flat params of params.toml or None, label) of a lock file or a git revision."""
+    import subprocess
+
+    from .lockfile import read_lock
+
+    p = Path(arg)
+    if p.is_file():
+        return read_lock(p), None, str(p)
+
+    def git_show(path: str) -> str | None:
+        r = subprocess.run(["git", "-C", str(root), "show", f"{arg}:{path}"],
+                           capture_output=True, text=True)
+        return r.stdout if r.returncode == 0 else None
+
+    check = subprocess.run(["git", "-C", str(root), "rev-parse", "--verify", "--quiet",
+                            f"{arg}^{{commit}}"], capture_output=True, text=True)
+    if check.returncode != 0:
+        raise MFMError(f"mfm diff {arg}: neither a lock file nor a git revision")
+    lock = None
+    for cand in ("artifacts/mfm.lock", "mfm.lock", "reports/mfm.lock"):
+        text = git_show(cand)
+        if text:
+            lock = json.loads(text)
+            break
+    params_text = git_show("params.toml")
+    return lock, ({"__toml__": params_text} if params_text else None), arg
+
+
+def cmd_diff(args: argparse.Namespace) -> int:
+    import tempfile
+
+    from .lockfile import read_lock
+    from .params import load_params
+    from .workspace import Layout, find_root
+
+    layout = Layout.at(find_root(args.workspace))
+    mine = read_lock(layout.lock)
+    other, other_params, label = _load_other(args.other, layout.root)
+    profile = mine.get("profile")
+    rows: list[tuple[str, str, Any, Any]] = []
+    if other is not None:
+        for name in sorted(set(mine["stages"]) | set(other.get("stages", {}))):
+            a = other.get("stages", {}).get(name, {})
+            b = mine["stages"].get(name, {})
+            for k in sorted(set(a.get("params", {})) | set(b.get("params", {}))):
+                va, vb = a.get("params", {}).get(k), b.get("params", {}).get(k)
+                if va != vb:
+                    rows.append(("param", f"{name}: {k}", va, vb))
+            for k in sorted(set(a.get("metrics", {})) | set(b.get("metrics", {}))):
+                va, vb = a.get("metrics", {}).get(k), b.get("metrics", {}).get(k)
+                if va != vb:
+                    rows.append(("metric", f"{name}: {k}", va, vb))
+    elif other_params is not None:
+        with tempfile.NamedTemporaryFile("w", suffix=".toml") as f:
+            f.write(other_params["__toml__"])
+            f.flush()
+            theirs = load_params(Path(f.name), profile).values
+        ours = load_params(layout.root / "params.toml", profile).values
+        for k in sorted(set(theirs) | set(ours)):
+            if theirs.get(k) != ours.get(k):
+                rows.append(("param", k, theirs.get(k), ours.get(k)))
+        print(f"{label} has no committed lock: comparing params.toml only (profile {profile})")
+    if not rows:
+        print(f"no params or metrics differ from {label}")
+        return 0
+    w = max(len(r[1]) for r in rows)
+    print(f"{'kind':<6}  {'key':<{w}}  {label:>14}  {'workspace':>14}  change")
+    for kind, key, va, vb in rows:
+        change = ""
+        if isinstance(va, int | float) and isinstance(vb, int | float) and not isinstance(va, bool):
+            change = f"{vb - va:+.6g}"
+        print(f"{kind:<6}  {key:<{w}}  {json.dumps(va):>14}  {json.dumps(vb):>14}  {change}")
+    return 0
+
+
+COMMANDS = {"run": cmd_run, "status": cmd_status, "dag": cmd_dag, "show": cmd_show,
+            "verify": cmd_verify, "diff": cmd_diff}
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    try:
+        return COMMANDS[args.cmd](args)
+    except MFMError as e:
+        print(f"mfm: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("mfm: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

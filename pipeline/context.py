@@ -1,0 +1,238 @@
+"""What a stage function receives: its params, inputs, output folder, RNGs, map, log, metrics."""
+
+from __future__ import annotations
+
+import hashlib
+import importlib
+import logging
+import os
+import sys
+from collections.abc import Callable, Iterable, Mapping
+from concurrent.futures import Executor
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from .errors import MFMError
+
+
+class DeclaredParams(Mapping[str, Any]):
+    """A read-only mapping of the params a stage declared; any other key is an error."""
+
+    def __init__(self, stage: str, values: dict[str, Any]):
+        self._stage = stage
+        self._values = dict(values)
+
+    def __getitem__(self, key: str) -> Any:
+        try:
+            return self._values[key]
+        except KeyError:
+            raise KeyError(
+                f"stage {self._stage} reads params key {key!r} but did not declare it "
+                f"(declared: {', '.join(sorted(self._values))})"
+            ) from None
+
+    def __iter__(self):
+        return iter(self._values)
+
+    def __len__(self) -> int:
+        return len(self._values)
+
+    def table(self, prefix: str) -> dict[str, Any]:
+        """The keys below ``prefix.`` with the prefix stripped: ``table("tactile.images")``."""
+        p = prefix + "."
+        out = {k[len(p) :]: v for k, v in self._values.items() if k.startswith(p)}
+        if not out:
+            raise KeyError(f"stage {self._stage} declared no params below {prefix!r}")
+        return out
+
+
+def derive_seed(profile_seed: int, stage: str, name: str) -> int:
+    """A 63-bit seed from (profile seed, stage name, name): stable across runs and machines."""
+    h = hashlib.sha256(f"{profile_seed}\x00{stage}\x00{name}".encode()).digest()
+    return int.from_bytes(h[:8], "little") >> 1
+
+
+@dataclass
+class SeededRng:
+    """A numpy Generator and (on first use) a torch Generator from one derived seed."""
+
+    seed: int
+    numpy: Any
+
+    @property
+    def torch(self) -> Any:
+        import torch
+
+        g = torch.Generator()
+        g.manual_seed(self.seed)
+        return g
+
+
+def _call_by_name(root: str, module: str, qualname: str, item: Any) -> Any:
+    """Run ``module.qualname(item)`` in a worker that may not have the workspace on its path."""
+    if root not in sys.path:
+        sys.path.insert(0, root)
+    obj: Any = importlib.import_module(module)
+    for part in qualname.split("."):
+        obj = getattr(obj, part)
+    return obj(item)
+
+
+def _worker_init(threads: int) -> None:
+    for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
+        os.environ[var] = str(threads)
+
+
+class Context:
+    """The run-time view of one stage (see DESIGN.md, "The stage contract")."""
+
+    def __init__(
+        self,
+        *,
+        name: str,
+        item: str | None,
+        root: Path,
+        out: Path,
+        params: dict[str, Any],
+        inputs: dict[str, Path],
+        deps: dict[str, Path],
+        profile: str,
+        log: logging.Logger,
+        executor_url: str | None = None,
+        workers: int = 1,
+    ):
+        self.name = name
+        self.item = item
+        self.root = root
+        self.out = out
+        self.params = DeclaredParams(name, params)
+        self.inputs = inputs
+        self.deps = deps
+        self.profile = profile
+        self.log = log
+        self.executor_url = executor_url
+        self.workers = workers
+        self.threads: int = int(params.get("threads", 1))
+        self._metrics: dict[str, Any] = {}
+        self._executor: Executor | None = None
+        self._client: Any = None
+
+    # -- inputs -----------------------------------------------------------------------------
+    def input(self, stage: str, rel: str = "") -> Path:
+        """The output folder of input ``stage`` (or a file in it). Inputs are read-only."""
+        try:
+            base = self.inputs[stage]
+        except KeyError:
+            raise MFMError(
+                f"stage {self.name} reads input {stage!r} but did not declare it "
+                f"(declared: {', '.join(sorted(self.inputs)) or 'none'})"
+            ) from None
+        return base / rel if rel else base
+
+    # -- randomness and torch -----------------------------------------------------------------
+    def seed(self, name: str) -> int:
+        return derive_seed(int(self.params["seed"]), self.name, name)
+
+    def rng(self, name: str) -> SeededRng:
+        """Generators seeded from (profile seed, stage name, ``name``): ``ctx.rng("fold-3")``."""
+        import numpy as np
+
+        s = self.seed(name)
+        return SeededRng(seed=s, numpy=np.random.default_rng(s))
+
+    @property
+    def torch(self) -> Any:
+        """torch, configured for reproducibility: thread count from params, deterministic
+        algorithms, and the global seed derived from this stage's name."""
+        import torch
+
+        torch.set_num_threads(self.threads)
+        torch.use_deterministic_algorithms(True)
+        torch.manual_seed(self.seed("torch-global"))
+        return torch
+
+    # -- metrics ------------------------------------------------------------------------------
+    def metrics(self, values: dict[str, Any]) -> None:
+        """Record metrics (merged; written to metrics.json in the output and to the lock)."""
+        self._metrics.update(values)
+
+    # -- fan-out ------------------------------------------------------------------------------
+    def executor(self) -> Executor:
+        if self._executor is None:
+            if self.executor_url and self.executor_url.startswith("dask://"):
+                try:
+                    from distributed import Client
+                except ImportError:
+                    raise MFMError(
+                        "--executor dask://... needs the dask extra: pip install 'mfm[dask]'"
+                    ) from None
+                address = "tcp://" + self.executor_url[len("dask://") :]
+                self._client = Client(address, timeout="20s")
+                self._executor = self._client.get_executor(pure=False)
+            elif self.executor_url not in (None, "", "process", "local"):
+                raise MFMError(
+                    f"--executor {self.executor_url!r}: expected 'process' or dask://HOST:PORT"
+                )
+            else:
+                import multiprocessing
+                from concurrent.futures import ProcessPoolExecutor
+
+                self._executor = ProcessPoolExecutor(
+                    max_workers=self.workers,
+                    mp_context=multiprocessing.get_context("spawn"),
+                    initializer=_worker_init,
+                    initargs=(self.threads,),
+                )
+        return self._executor
+
+    def map(
+        self, fn: Callable[[Any], Any], items: Iterable[Any], desc: str | None = None
+    ) -> list[Any]:
+        """``[fn(x) for x in items]`` fanned out over the executor, results in input order.
+
+        ``fn`` must be a module-level function (it is sent to workers by name). With one worker
+        and the local executor the calls run in this process. A progress bar with an ETA shows
+        on a terminal; the log gets a line when the map is done.
+        """
+        from tqdm import tqdm
+
+        items = list(items)
+        label = desc or f"{self.name}: {getattr(fn, '__name__', 'map')}"
+        bar = tqdm(total=len(items), desc=label, unit="item", disable=not sys.stderr.isatty())
+        results: list[Any] = [None] * len(items)
+        try:
+            local = self.executor_url in (None, "", "process", "local")
+            if local and (self.workers <= 1 or len(items) <= 1):
+                for i, x in enumerate(items):
+                    results[i] = fn(x)
+                    bar.update()
+            else:
+                from concurrent.futures import as_completed
+
+                module, qualname = fn.__module__, fn.__qualname__
+                if "<" in qualname or module == "__main__":
+                    raise MFMError(
+                        f"ctx.map in stage {self.name}: {module}.{qualname} must be a "
+                        f"module-level function so workers can import it"
+                    )
+                ex = self.executor()
+                futures = {
+                    ex.submit(_call_by_name, str(self.root), module, qualname, x): i
+                    for i, x in enumerate(items)
+                }
+                for fut in as_completed(futures):
+                    results[futures[fut]] = fut.result()
+                    bar.update()
+        finally:
+            bar.close()
+        self.log.info("%s: %d items done", label, len(items))
+        return results
+
+    def close(self) -> None:
+        if self._executor is not None:
+            self._executor.shutdown(wait=True)
+            self._executor = None
+        if self._client is not None:
+            self._client.close()
+            self._client = None

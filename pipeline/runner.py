@@ -1,0 +1,690 @@
+"""The engine: decide what is stale, run stages in child processes, cache and record the results.
+
+A stage run is identified by its key = hash(stage name, code hash of its modules, declared
+params values, content hashes of its inputs and deps). The key is computed BEFORE the stage
+runs, from the files on disk. Outputs are written to artifacts/tmp/, checked against the
+declaration, renamed into artifacts/cache/<key>/ only on success, and artifacts/<stage> is a
+symlink to that cache entry. The lock file is rewritten atomically after each stage. A later run
+with the same key restores the cache entry instead of recomputing.
+
+Each stage that runs gets a forked child process: an exception, a crash or a SIGKILL there
+cannot corrupt the engine's state, and its peak memory is measured on its own.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from .dag import Graph, build_graph
+from .errors import MFMError
+from .hashing import CodeHasher, StatCache, manifest, path_hash, sha256_json, tree_hash, walk_files
+from .lockfile import LOCK_VERSION, environment, read_lock, write_json_atomic
+from .params import Params, load_params
+from .registry import Stage, expand, load_declarations
+from .workspace import Layout, RunLock, make_writable_and_remove
+
+METRICS_FILE = "metrics.json"
+UP_TO_DATE, FROZEN, RESTORE, RUN, BLOCKED = "up to date", "frozen", "restore", "run", "blocked"
+
+
+class Decision:
+    """What a stage needs: its state (UP_TO_DATE ... BLOCKED), why, and its key."""
+
+    __slots__ = ("name", "state", "reasons", "key", "parts")
+
+    def __init__(self, name: str, state: str, reasons: list[str] | None = None,
+                 key: str | None = None, parts: dict[str, Any] | None = None):
+        self.name, self.state, self.reasons = name, state, reasons or []
+        self.key, self.parts = key, parts or {}
+
+
+class Outcome:
+    """What happened to a stage in a run: ran, restored, up to date, frozen, failed, skipped,
+    would run, would restore."""
+
+    __slots__ = ("name", "result", "wall_s", "peak_mb", "detail")
+
+    def __init__(self, name: str, result: str, wall_s: float = 0.0,
+                 peak_mb: float | None = None, detail: str = ""):
+        self.name, self.result, self.wall_s = name, result, wall_s
+        self.peak_mb, self.detail = peak_mb, detail
+
+
+class RunReport:
+    __slots__ = ("outcomes", "failed", "wall_s")
+
+    def __init__(self, outcomes: list[Outcome], failed: list[str], wall_s: float):
+        self.outcomes, self.failed, self.wall_s = outcomes, failed, wall_s
+
+    @property
+    def ok(self) -> bool:
+        return not self.failed
+
+
+def declared_match(rel: str, outputs: list[str]) -> bool:
+    for out in outputs:
+        if out.endswith("/"):
+            if rel.startswith(out):
+                return True
+        elif rel == out:
+            return True
+    return False
+
+
+class Engine:
+    """A workspace's params, stage graph, lock and caches, and the operations on them."""
+
+    def __init__(
+        self,
+        layout: Layout,
+        profile: str | None = None,
+        overrides: list[str] | dict[str, Any] | None = None,
+        *,
+        lock_defaults: bool = False,
+        executor: str | None = None,
+        workers: int | None = None,
+        echo: Any = None,
+    ):
+        self.layout = layout
+        self.lock = read_lock(layout.lock)
+        if lock_defaults and profile is None and self.lock.get("profile"):
+            profile = self.lock["profile"]
+            if overrides is None:
+                overrides = dict(self.lock.get("overrides") or {})
+        self.params: Params = load_params(layout.root / "params.toml", profile, overrides)
+        registry = self.params.config.get("registry", "stages.registry")
+        modules = [registry] if isinstance(registry, str) else list(registry)
+        decls = load_declarations(layout.root, modules)
+        self.graph: Graph = build_graph(expand(decls, self.params.values))
+        self.cache = StatCache(layout.stat_cache)
+        self.code = CodeHasher(layout.root, self.cache)
+        self.executor = executor
+        self.workers = workers or os.cpu_count() or 1
+        self.echo = echo or (lambda msg: print(msg, file=sys.stderr, flush=True))
+        # Filled as stages are decided or finished: the identity of each stage's outputs, and
+        # where a downstream stage reads them. The first value set wins, so `mfm verify` can pin
+        # every stage's inputs to the recorded ones.
+        self.outputs_hash: dict[str, str] = {}
+        self.input_dirs: dict[str, Path] = {}
+
+    # -- identity ---------------------------------------------------------------------------
+    def dep_paths(self, st: Stage) -> dict[str, Path]:
+        out: dict[str, Path] = {}
+        for d in st.deps:
+            if d.startswith("param:"):
+                key = d[len("param:") :]
+                if key not in self.params.values:
+                    raise MFMError(f"stage {st.name}: dep {d!r} names an unknown params key")
+                value = self.params.values[key]
+                if not isinstance(value, str):
+                    raise MFMError(f"stage {st.name}: dep {d!r}: params key {key} is no path")
+                d = value
+            p = Path(d)
+            out[d] = p if p.is_absolute() else self.layout.root / p
+        return out
+
+    def key_parts(self, st: Stage) -> dict[str, Any]:
+        """Everything the stage's identity is made of; every upstream must be decided first."""
+        params = self.params.select(st.params, st.name)
+        for d in st.deps:
+            if d.startswith("param:"):
+                k = d[len("param:") :]
+                params[k] = self.params.values.get(k)
+        deps = {d: path_hash(p, self.cache)["hash"] for d, p in self.dep_paths(st).items()}
+        return {
+            "stage": st.name,
+            "code": self.code.module_closure(st.module),
+            "params": dict(sorted(params.items())),
+            "inputs": {u: self.outputs_hash[u] for u in st.upstream},
+            "deps": deps,
+            "outputs": list(st.outputs),
+        }
+
+    @staticmethod
+    def key_of(parts: dict[str, Any]) -> str:
+        return sha256_json(parts)[:32]
+
+    # -- checks -----------------------------------------------------------------------------
+    def _compare(self, folder: Path, expected: dict[str, Any]) -> list[str]:
+        """Differences between the files in ``folder`` and a recorded manifest."""
+        if not folder.is_dir():
+            return [f"outputs missing ({folder} is gone)"]
+        now = manifest(folder, None, self.cache)
+        problems = [f"output missing: {r}" for r in sorted(set(expected) - set(now))]
+        problems += [f"unexpected file in output: {r}" for r in sorted(set(now) - set(expected))]
+        problems += [
+            f"output modified: {r}"
+            for r, e in now.items()
+            if r in expected and e["hash"] != expected[r]["hash"]
+        ]
+        return problems
+
+    def cache_entry_valid(self, key: str) -> bool:
+        meta_path = self.layout.cache / f"{key}.json"
+        folder = self.layout.cache / key
+        if not (meta_path.is_file() and folder.is_dir()):
+            return False
+        try:
+            meta = json.loads(meta_path.read_text())
+        except ValueError:
+            return False
+        return not self._compare(folder, meta["outputs"])
+
+    def _view_ok(self, name: str, key: str) -> bool:
+        view = self.layout.view(name)
+        return view.is_symlink() and os.readlink(view) == f"cache/{key}"
+
+    def _why(self, entry: dict[str, Any] | None, parts: dict[str, Any]) -> list[str]:
+        if entry is None:
+            return ["never run"]
+        reasons: list[str] = []
+        old_code, new_code = entry.get("code", {}), parts["code"]
+        changed = sorted(
+            f for f in set(old_code) | set(new_code) if old_code.get(f) != new_code.get(f)
+        )
+        if changed:
+            reasons.append("code changed: " + ", ".join(changed))
+        old_p, new_p = entry.get("params", {}), parts["params"]
+        for k in sorted(set(old_p) | set(new_p)):
+            if old_p.get(k, "<unset>") != new_p.get(k, "<unset>"):
+                reasons.append(f"params {k}: {old_p.get(k, '<unset>')!r} -> "
+                               f"{new_p.get(k, '<unset>')!r}")
+        old_i, new_i = entry.get("inputs", {}), parts["inputs"]
+        for u in sorted(set(old_i) | set(new_i)):
+            if old_i.get(u) != new_i.get(u):
+                reasons.append(f"input {u} changed" if u in old_i and u in new_i
+                               else f"input {u} {'added' if u in new_i else 'removed'}")
+        old_d, new_d = entry.get("deps", {}), parts["deps"]
+        for d in sorted(set(old_d) | set(new_d)):
+            if old_d.get(d) != new_d.get(d):
+                reasons.append(f"dep {d} {'missing' if new_d.get(d) == 'missing' else 'changed'}")
+        if entry.get("outputs_declared", parts["outputs"]) != parts["outputs"]:
+            reasons.append("declared outputs changed")
+        return reasons or ["engine key changed"]
+
+    def _raw_outputs(self, st: Stage) -> tuple[list[str], list[str]]:
+        """(files under the recording stage's declared raw outputs, declared outputs missing)."""
+        files: list[str] = []
+        missing: list[str] = []
+        raw = self.layout.raw
+        for out in st.outputs:
+            p = raw / out
+            if out.endswith("/"):
+                sub = walk_files(p) if p.is_dir() else []
+                if not sub:
+                    missing.append(out)
+                files += [out + s for s in sub]
+            elif p.is_file():
+                files.append(out)
+            else:
+                missing.append(out)
+        return sorted(files), missing
+
+    # -- decisions --------------------------------------------------------------------------
+    def decide(self, st: Stage, force: bool = False) -> Decision:
+        blocked = [u for u in st.upstream if u not in self.outputs_hash]
+        if blocked:
+            return Decision(st.name, BLOCKED, [f"input {u} is stale" for u in blocked])
+        entry = self.lock["stages"].get(st.name)
+        parts = self.key_parts(st)
+        key = self.key_of(parts)
+        if st.recording:
+            self.input_dirs.setdefault(st.name, self.layout.raw)
+            files, missing = self._raw_outputs(st)
+            if force:
+                return Decision(st.name, RUN, ["forced: re-record raw data"], key, parts)
+            if missing:
+                return Decision(
+                    st.name, RUN, [f"raw output missing: {m}" for m in missing], key, parts
+                )
+            now = manifest(self.layout.raw, files, self.cache)
+            self.outputs_hash.setdefault(st.name, tree_hash(now))
+            notes = []
+            if entry is None or entry.get("key") is None:
+                notes.append("raw data not recorded by this pipeline (kept as given)")
+            elif entry["key"] != key:
+                notes.append("recorded with other code or params; frozen (--force to re-record)")
+            if entry is not None and entry.get("outputs_hash") != self.outputs_hash[st.name]:
+                notes.append("raw data differ from the lock (new logs?)")
+            return Decision(st.name, FROZEN, notes, key, parts)
+        self.input_dirs.setdefault(st.name, self.layout.cache / key)
+        if force:
+            return Decision(st.name, RUN, ["forced"], key, parts)
+        if st.always_changed:
+            return Decision(st.name, RUN, ["always changed"], key, parts)
+        if entry is not None and entry.get("key") == key:
+            problems = self._compare(self.layout.cache / key, entry["outputs"])
+            if not problems and self._view_ok(st.name, key):
+                self.outputs_hash.setdefault(st.name, entry["outputs_hash"])
+                return Decision(st.name, UP_TO_DATE, [], key, parts)
+            if not problems:
+                return Decision(st.name, RESTORE, [f"view artifacts/{st.name} missing"], key, parts)
+            return Decision(st.name, RUN, problems, key, parts)
+        reasons = self._why(entry, parts)
+        if self.cache_entry_valid(key):
+            return Decision(st.name, RESTORE, reasons, key, parts)
+        return Decision(st.name, RUN, reasons, key, parts)
+
+    def status(self, targets: list[str] | None = None) -> list[Decision]:
+        """What is stale and why, reading no file whose stat is unchanged."""
+        out = []
+        for name in self.graph.select(targets or []):
+            out.append(self.decide(self.graph.stages[name]))
+        self.cache.save()
+        return out
+
+    # -- running ----------------------------------------------------------------------------
+    def _lock_entry(self, st: Stage, d: Decision, outputs: dict[str, Any], meta: dict[str, Any]):
+        return {
+            "key": d.key,
+            "code": d.parts["code"],
+            "params": d.parts["params"],
+            "inputs": d.parts["inputs"],
+            "deps": d.parts["deps"],
+            "outputs_declared": d.parts["outputs"],
+            "outputs": outputs,
+            "outputs_hash": tree_hash(outputs),
+            "recording": st.recording,
+            "profile": self.params.profile,
+            **meta,
+        }
+
+    def _write_lock(self) -> None:
+        self.lock["version"] = LOCK_VERSION
+        self.lock["profile"] = self.params.profile
+        self.lock["overrides"] = self.params.overrides
+        write_json_atomic(self.layout.lock, self.lock)
+
+    def _relink(self, name: str, key: str) -> None:
+        view = self.layout.view(name)
+        if view.exists() and not view.is_symlink():
+            raise MFMError(f"{view} is a real folder, not the engine's view; move it away")
+        tmp = view.with_name(f".{name}.{os.getpid()}.link")
+        if tmp.is_symlink():
+            tmp.unlink()
+        os.symlink(f"cache/{key}", tmp)
+        os.replace(tmp, view)
+
+    def _restore(self, st: Stage, d: Decision) -> Outcome:
+        assert d.key is not None
+        meta = json.loads((self.layout.cache / f"{d.key}.json").read_text())
+        self._relink(st.name, d.key)
+        self.lock["stages"][st.name] = self._lock_entry(
+            st, d, meta["outputs"], {k: meta[k] for k in ("metrics", "wall_time_s",
+                                                          "peak_memory_mb", "env", "ran_at")}
+        )
+        self.lock["stages"][st.name]["restored"] = True
+        self._write_lock()
+        self.outputs_hash.setdefault(st.name, tree_hash(meta["outputs"]))
+        return Outcome(st.name, "restored", detail="; ".join(d.reasons))
+
+    def _install_raw(self, st: Stage, tmp: Path, files: list[str], forced: bool) -> None:
+        """Move a recording's outputs into data_raw/, never replacing a file that is there.
+
+        With ``--force STAGE`` what was there is moved to data_raw/.superseded/, not deleted.
+        """
+        raw = self.layout.raw
+        stamp = time.strftime("%Y%m%dT%H%M%S")
+        for out in st.outputs:
+            src, dst = tmp / out, raw / out.rstrip("/")
+            if dst.is_dir() and not walk_files(dst):
+                make_writable_and_remove(dst)  # an empty folder is a missing output
+            if dst.exists():
+                if not forced:
+                    continue
+                keep = raw / ".superseded" / f"{st.name}-{stamp}" / out.rstrip("/")
+                keep.parent.mkdir(parents=True, exist_ok=True)
+                os.replace(dst, keep)
+                self.echo(f"  {st.name}: previous {dst} kept in {keep}")
+            dst.parent.mkdir(parents=True, exist_ok=True)
+            os.replace(src, dst)
+
+    def _finish(self, st: Stage, d: Decision, tmp: Path, result: dict[str, Any], wall: float,
+                forced: bool) -> Outcome:
+        assert d.key is not None
+        files = walk_files(tmp)
+        allowed = [*st.outputs, METRICS_FILE]
+        extra = [f for f in files if not declared_match(f, allowed)]
+        missing = [o for o in st.outputs if not (
+            any(f.startswith(o) for f in files) if o.endswith("/") else o in files)]
+        if extra or missing:
+            msg = []
+            if missing:
+                msg.append("did not write declared output(s) " + ", ".join(missing))
+            if extra:
+                msg.append("wrote undeclared file(s) " + ", ".join(extra[:10]))
+            raise MFMError(f"stage {st.name} " + " and ".join(msg))
+        meta = {
+            "metrics": result.get("metrics", {}),
+            "wall_time_s": round(wall, 4),
+            "peak_memory_mb": result.get("peak_mb"),
+            "env": environment(int(self.params.values["threads"])),
+            "ran_at": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+        }
+        if st.recording:
+            self._install_raw(st, tmp, files, forced)
+            make_writable_and_remove(tmp)
+            rfiles, _missing = self._raw_outputs(st)
+            outputs = manifest(self.layout.raw, rfiles, self.cache)
+        else:
+            dest = self.layout.cache / d.key
+            if dest.exists():
+                make_writable_and_remove(dest)
+            dest.parent.mkdir(parents=True, exist_ok=True)
+            os.replace(tmp, dest)
+            for f in files:
+                os.chmod(dest / f, 0o444)
+            outputs = manifest(dest, files, self.cache)
+            write_json_atomic(self.layout.cache / f"{d.key}.json", {"outputs": outputs, **meta})
+            self._relink(st.name, d.key)
+        self.lock["stages"][st.name] = self._lock_entry(st, d, outputs, meta)
+        self._write_lock()
+        self.outputs_hash.setdefault(st.name, tree_hash(outputs))
+        return Outcome(st.name, "ran", wall, meta["peak_memory_mb"], "; ".join(d.reasons))
+
+    def _start(self, st: Stage, d: Decision) -> tuple[Any, Any, Path]:
+        tmp = self.layout.tmp / f"{st.name}-{d.key}-{os.getpid()}"
+        if tmp.exists():
+            make_writable_and_remove(tmp)
+        tmp.mkdir(parents=True)
+        self.layout.logs.mkdir(parents=True, exist_ok=True)
+        inputs = {u: self.input_dirs[u] for u in st.upstream}
+        spec = {
+            "stage": st,
+            "root": self.layout.root,
+            "out": tmp,
+            "params": d.parts["params"],
+            "inputs": inputs,
+            "deps": self.dep_paths(st),
+            "profile": self.params.profile,
+            "log": self.layout.log(st.name),
+            "key": d.key,
+            "executor": self.executor,
+            "workers": self.workers,
+        }
+        import multiprocessing
+
+        ctx = multiprocessing.get_context("fork")
+        parent_conn, child_conn = ctx.Pipe(duplex=False)
+        proc = ctx.Process(target=_child_main, args=(child_conn, spec), name=f"mfm:{st.name}")
+        proc.start()
+        child_conn.close()
+        return proc, parent_conn, tmp
+
+    def run(
+        self,
+        targets: list[str] | None = None,
+        *,
+        jobs: int = 1,
+        force: bool = False,
+        downstream: bool = False,
+        keep_going: bool = False,
+        dry_run: bool = False,
+        only: list[str] | None = None,
+    ) -> RunReport:
+        """Bring ``targets`` (default: everything) up to date.
+
+        ``force`` reruns the targets themselves; a recording stage is re-recorded only when it
+        is named exactly. ``only`` (used by verify) runs just those stages and treats every
+        other stage's outputs as given in ``outputs_hash``/``input_dirs``.
+        """
+        t0 = time.perf_counter()
+        graph = self.graph
+        names = only if only is not None else graph.select(targets or [], downstream)
+        forced: set[str] = set()
+        if force:
+            forced = set(names) if only is not None else graph.match_targets(targets or graph.order)
+            named = set(targets or [])
+            forced = {n for n in forced if not graph.stages[n].recording or n in named}
+        with RunLock(self.layout):
+            if not dry_run and self.layout.tmp.exists():
+                make_writable_and_remove(self.layout.tmp)  # left by a killed run: never trusted
+            return self._schedule(names, forced, jobs, keep_going, dry_run, t0)
+
+    def _eta(self, names: list[str]) -> str:
+        prev = [self.lock["stages"].get(n, {}).get("wall_time_s") for n in names]
+        known = [p for p in prev if p]
+        if not known:
+            return ""
+        return f", ETA ~{sum(known):.0f} s from the last run's times"
+
+    def _schedule(self, names, forced, jobs, keep_going, dry_run, t0) -> RunReport:
+        from multiprocessing.connection import wait as wait_for
+
+        _preload_child_modules()  # once here, not in every forked stage process
+
+        stages = self.graph.stages
+        pending = list(names)
+        running: dict[Any, tuple[str, Any, Path, Decision, float, Any]] = {}
+        outcomes: dict[str, Outcome] = {}
+        failed: list[str] = []
+        stop = False
+        total = len(names)
+        counter = 0
+        while pending or running:
+            launched = True
+            while launched and not stop:
+                launched = False
+                for name in list(pending):
+                    st = stages[name]
+                    bad = [u for u in st.upstream if u in failed or (
+                        u in outcomes and outcomes[u].result == "skipped")]
+                    if bad:
+                        pending.remove(name)
+                        outcomes[name] = Outcome(name, "skipped", detail=f"input {bad[0]} failed")
+                        continue
+                    if any(u in pending or any(r[0] == u for r in running.values())
+                           for u in st.upstream if u in names):
+                        continue
+                    if dry_run and any(u not in self.outputs_hash for u in st.upstream):
+                        pending.remove(name)
+                        outcomes[name] = Outcome(name, "would run", detail="an input will rerun")
+                        self.echo(f"would run     {name}: an input will rerun")
+                        continue
+                    if len(running) >= jobs:
+                        break
+                    pending.remove(name)
+                    counter += 1
+                    d = self.decide(st, force=name in forced)
+                    launched = True
+                    if d.state in (UP_TO_DATE, FROZEN):
+                        outcomes[name] = Outcome(name, d.state, detail="; ".join(d.reasons))
+                        if st.recording and not dry_run:
+                            self._record_frozen(st, d)
+                        continue
+                    if dry_run:
+                        verb = "would restore" if d.state == RESTORE else "would run"
+                        outcomes[name] = Outcome(name, verb, detail="; ".join(d.reasons))
+                        if d.state == RESTORE:
+                            self.outputs_hash[name] = "?"  # lets the dry run go on downstream
+                        self.echo(f"{verb:13} {name}: {'; '.join(d.reasons)}")
+                        continue
+                    if d.state == RESTORE:
+                        outcomes[name] = self._restore(st, d)
+                        self.echo(f"[{counter}/{total}] restored {name} from the run-cache")
+                        continue
+                    self.echo(f"[{counter}/{total}] running {name}: {'; '.join(d.reasons)}"
+                              f"{self._eta(pending + [name])}")
+                    proc, conn, tmp = self._start(st, d)
+                    running[proc.sentinel] = (name, proc, tmp, d, time.perf_counter(), conn)
+            if not running:
+                if stop:
+                    for name in pending:
+                        outcomes[name] = Outcome(name, "skipped", detail="run stopped")
+                    pending = []
+                continue
+            try:
+                ready = wait_for(list(running))
+            except KeyboardInterrupt:
+                for name, proc, tmp, *_ in running.values():
+                    proc.kill()
+                    proc.join()
+                    if tmp.exists():
+                        make_writable_and_remove(tmp)
+                    self.echo(f"interrupted: stopped {name}; nothing of it was kept")
+                self.cache.save()
+                raise
+            for sentinel in ready:
+                name, proc, tmp, d, started, conn = running.pop(sentinel)
+                proc.join()
+                wall = time.perf_counter() - started
+                result: dict[str, Any] = {}
+                try:
+                    if conn.poll():
+                        result = conn.recv()
+                except (EOFError, OSError):
+                    result = {}
+                conn.close()
+                st = stages[name]
+                err = None
+                if proc.exitcode != 0 or not result.get("ok"):
+                    if proc.exitcode and proc.exitcode < 0:
+                        err = f"killed by signal {-proc.exitcode}"
+                    else:
+                        err = result.get("error") or f"exit code {proc.exitcode}"
+                else:
+                    try:
+                        outcomes[name] = self._finish(st, d, tmp, result, wall, name in forced)
+                        self.echo(f"  done {name} in {wall:.2f} s")
+                    except MFMError as e:
+                        err = str(e)
+                if err is not None:
+                    if tmp.exists():
+                        make_writable_and_remove(tmp)
+                    failed.append(name)
+                    log = self.layout.log(name)
+                    outcomes[name] = Outcome(name, "failed", wall, detail=err)
+                    self.echo(f"stage {name} failed: {err}\n  log: {log}")
+                    if not keep_going:
+                        stop = True
+        self.cache.save()
+        order = [n for n in names if n in outcomes]
+        return RunReport([outcomes[n] for n in order], failed, time.perf_counter() - t0)
+
+    def _record_frozen(self, st: Stage, d: Decision) -> None:
+        """Keep the lock's record of a frozen raw output in step with what is on disk."""
+        entry = self.lock["stages"].get(st.name)
+        if entry is not None and entry.get("outputs_hash") == self.outputs_hash[st.name]:
+            return
+        files, _ = self._raw_outputs(st)
+        outputs = manifest(self.layout.raw, files, self.cache)
+        meta = {"metrics": {}, "wall_time_s": None, "peak_memory_mb": None,
+                "env": None, "ran_at": None}
+        new = self._lock_entry(st, d, outputs, meta)
+        if entry is None or entry.get("outputs_hash") != new["outputs_hash"]:
+            new["key"] = None  # not (or no longer) what this pipeline recorded
+        self.lock["stages"][st.name] = new
+        self._write_lock()
+
+
+# -- the child process -----------------------------------------------------------------------
+
+
+class _Tee:
+    def __init__(self, *streams: Any):
+        self.streams = streams
+
+    def write(self, s: str) -> int:
+        for st in self.streams:
+            st.write(s)
+        return len(s)
+
+    def flush(self) -> None:
+        for st in self.streams:
+            st.flush()
+
+    def isatty(self) -> bool:
+        return bool(getattr(self.streams[0], "isatty", lambda: False)())
+
+
+def _preload_child_modules() -> None:
+    import logging  # noqa: F401
+    import resource  # noqa: F401
+    import traceback  # noqa: F401
+
+    from . import context  # noqa: F401
+
+
+def _child_main(conn: Any, spec: dict[str, Any]) -> None:
+    """Run one stage in this (forked) process and send the result back over ``conn``."""
+    import logging
+    import resource
+    import traceback
+
+    from .context import Context
+
+    st: Stage = spec["stage"]
+    threads = int(spec["params"].get("threads", 1))
+    for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
+        os.environ[var] = str(threads)
+    os.chdir(spec["root"])
+    logf = open(spec["log"], "w", buffering=1)
+    sys.stdout = _Tee(sys.__stdout__, logf)  # type: ignore[assignment]
+    sys.stderr = _Tee(sys.__stderr__, logf)  # type: ignore[assignment]
+    log = logging.getLogger(f"mfm.{st.name}")
+    log.handlers.clear()
+    log.propagate = False
+    log.setLevel(logging.INFO)
+    fh = logging.StreamHandler(logf)
+    fh.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(message)s"))
+    log.addHandler(fh)
+    sh = logging.StreamHandler(sys.__stderr__)
+    sh.setFormatter(logging.Formatter(f"  [{st.name}] %(message)s"))
+    sh.setLevel(logging.WARNING)
+    log.addHandler(sh)
+    log.info("stage %s key %s profile %s", st.name, spec["key"], spec["profile"])
+    ctx = Context(
+        name=st.name,
+        item=st.item,
+        root=spec["root"],
+        out=spec["out"],
+        params=spec["params"],
+        inputs=spec["inputs"],
+        deps=spec["deps"],
+        profile=spec["profile"],
+        log=log,
+        executor_url=spec["executor"],
+        workers=spec["workers"],
+    )
+    result: dict[str, Any]
+    try:
+        st.func(ctx)
+        ctx.close()
+        metrics = ctx._metrics
+        if metrics:
+            with open(Path(spec["out"]) / METRICS_FILE, "w") as f:
+                json.dump(metrics, f, sort_keys=True, indent=1, default=float)
+                f.write("\n")
+        result = {"ok": True, "metrics": json.loads(json.dumps(metrics, default=float))}
+    except BaseException as e:  # noqa: BLE001 - everything is reported to the parent
+        log.error("stage %s failed:\n%s", st.name, traceback.format_exc())
+        result = {"ok": False, "error": f"{type(e).__name__}: {e}"}
+    finally:
+        try:
+            ctx.close()
+        except Exception:  # noqa: BLE001 - the stage's own error is the one to report
+            log.exception("closing the executor failed")
+    own = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    kids = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+    result["peak_mb"] = round(max(own, kids) / 1024, 1)
+    log.info("finished: %s, peak memory %.1f MB", "ok" if result["ok"] else "failed",
+             result["peak_mb"])
+    sys.stdout.flush()
+    sys.stderr.flush()
+    conn.send(result)
+    conn.close()
+    logf.close()
+    if not result["ok"]:
+        os._exit(1)
+
+
+def fresh_engine(root: Path, **kw: Any) -> Engine:
+    return Engine(Layout.at(root), **kw)
+
+
+__all__ = ["Engine", "Decision", "Outcome", "RunReport", "build_graph", "fresh_engine"]
