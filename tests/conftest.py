@@ -1,0 +1,159 @@
+"""Test helpers: throw-away workspaces with toy stages, and running ``mfm`` in them."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED = REPO.parent / "shared"
+
+
+class Workspace:
+    """A workspace folder with its own params.toml and toy stage package ``toy``."""
+
+    def __init__(self, root: Path):
+        self.root = root
+        (root / "toy").mkdir(parents=True, exist_ok=True)
+        (root / "toy" / "__init__.py").write_text("")
+        (root / "counts").mkdir(exist_ok=True)
+
+    def write(self, rel: str, text: str) -> Path:
+        p = self.root / rel
+        p.parent.mkdir(parents=True, exist_ok=True)
+        p.write_text(textwrap.dedent(text).lstrip())
+        return p
+
+    def params(self, text: str, registry: str = "toy.registry") -> None:
+        self.write("params.toml", textwrap.dedent(text).lstrip()
+                   + f'\n[mfm]\nregistry = "{registry}"\n')
+
+    def mfm(self, *args: str, check: bool = True, timeout: float = 120,
+            env: dict[str, str] | None = None) -> subprocess.CompletedProcess[str]:
+        full_env = {**os.environ, "PYTHONPATH": str(REPO), **(env or {})}
+        r = subprocess.run([sys.executable, "-m", "pipeline", *args], cwd=self.root,
+                           capture_output=True, text=True, timeout=timeout, env=full_env)
+        if check and r.returncode != 0:
+            raise AssertionError(f"mfm {' '.join(args)} exited {r.returncode}\n"
+                                 f"stdout:\n{r.stdout}\nstderr:\n{r.stderr}")
+        return r
+
+    def popen(self, *args: str) -> subprocess.Popen[str]:
+        env = {**os.environ, "PYTHONPATH": str(REPO)}
+        return subprocess.Popen([sys.executable, "-m", "pipeline", *args], cwd=self.root,
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                env=env, start_new_session=True)
+
+    def count(self, stage: str) -> int:
+        """How many times a toy stage body ran (toy stages append a line per run)."""
+        p = self.root / "counts" / stage
+        return len(p.read_text().splitlines()) if p.exists() else 0
+
+    def counts(self, *stages: str) -> dict[str, int]:
+        return {s: self.count(s) for s in stages}
+
+    def lock(self) -> dict:
+        return json.loads((self.root / "artifacts" / "mfm.lock").read_text())
+
+    def out(self, stage: str, rel: str) -> Path:
+        return self.root / "artifacts" / stage / rel
+
+
+#: A toy pipeline: gen -> square@{p,q} -> total, plus an independent `side` stage.
+#: Each stage counts its runs in counts/<name> so tests can see what ran.
+TOY = {
+    "toy/common.py": """
+        from pathlib import Path
+
+        def bump(ctx):
+            p = Path(ctx.root) / "counts" / ctx.name
+            with open(p, "a") as f:
+                f.write("run\\n")
+    """,
+    "toy/gen.py": """
+        from pipeline import stage
+        from toy.common import bump
+
+        @stage("gen", params=["gen.n"], outputs=["x.txt"])
+        def gen(ctx):
+            bump(ctx)
+            (ctx.out / "x.txt").write_text(str(ctx.params["gen.n"]))
+            ctx.metrics({"n": ctx.params["gen.n"]})
+    """,
+    "toy/square.py": """
+        from pipeline import stage
+        from toy.common import bump
+
+        @stage("square", foreach=["p", "q"], inputs=["gen"], params=["square.offset"],
+               outputs=["y.txt"])
+        def square(ctx):
+            bump(ctx)
+            x = int(ctx.input("gen", "x.txt").read_text())
+            (ctx.out / "y.txt").write_text(f"{ctx.item} {x * x + ctx.params['square.offset']}")
+    """,
+    "toy/total.py": """
+        from pipeline import stage
+        from toy.common import bump
+
+        @stage("total", inputs=["square"], outputs=["sum.txt", "parts/"])
+        def total(ctx):
+            bump(ctx)
+            vals = [ctx.input(f"square@{i}", "y.txt").read_text().split()[1] for i in "pq"]
+            (ctx.out / "sum.txt").write_text(str(sum(int(v) for v in vals)))
+            (ctx.out / "parts").mkdir()
+            for i, v in zip("pq", vals):
+                (ctx.out / "parts" / f"{i}.txt").write_text(v)
+    """,
+    "toy/side.py": """
+        from pipeline import stage
+        from toy.common import bump
+
+        @stage("side", params=["side.word"], outputs=["w.txt"])
+        def side(ctx):
+            bump(ctx)
+            (ctx.out / "w.txt").write_text(ctx.params["side.word"])
+    """,
+    "toy/registry.py": """
+        import toy.gen, toy.square, toy.total, toy.side  # noqa: F401
+    """,
+}
+
+TOY_PARAMS = """
+    seed = 0
+    threads = 1
+    unrelated = 5
+
+    [gen]
+    n = 3
+
+    [square]
+    offset = 1
+
+    [side]
+    word = "hello"
+
+    [profile.smoke]
+    gen.n = 2
+
+    [profile.paper]
+"""
+
+
+@pytest.fixture
+def ws(tmp_path: Path) -> Workspace:
+    w = Workspace(tmp_path / "ws")
+    for rel, text in TOY.items():
+        w.write(rel, text)
+    w.params(TOY_PARAMS)
+    return w
+
+
+@pytest.fixture
+def empty_ws(tmp_path: Path) -> Workspace:
+    return Workspace(tmp_path / "ws")

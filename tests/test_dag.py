@@ -1,0 +1,86 @@
+"""Stage declarations, foreach expansion, cycle and missing-input detection, target selection."""
+
+import pytest
+
+from pipeline.dag import build_graph, render_mermaid
+from pipeline.errors import MFMError
+from pipeline.registry import StageDecl, expand, stage
+
+
+def f(ctx):
+    pass
+
+
+def decls(*specs):
+    return {s[0]: StageDecl(name=s[0], func=f, inputs=tuple(s[1]), outputs=("o",),
+                            foreach=s[2] if len(s) > 2 else None) for s in specs}
+
+
+def graph(*specs, values=None):
+    return build_graph(expand(decls(*specs), values or {}))
+
+
+def test_foreach_expands_with_item_templates():
+    g = graph(("trials", [], ["ch2", "ch3"]), ("images", ["trials@{item}"], ["ch3"]))
+    assert g.order == ["trials@ch2", "trials@ch3", "images@ch3"]
+    assert g.stages["images@ch3"].upstream == ["trials@ch3"]
+
+
+def test_foreach_from_a_params_list():
+    g = graph(("fold", [], "folds"), values={"folds": [0, 1, 2]})
+    assert g.order == ["fold@0", "fold@1", "fold@2"]
+    with pytest.raises(MFMError, match="foreach names params key 'folds', which must hold a list"):
+        graph(("fold", [], "folds"), values={"folds": 3})
+
+
+def test_declaration_name_as_input_means_all_variants():
+    g = graph(("cnn", [], ["0", "1"]), ("evaluate", ["cnn"]))
+    assert g.stages["evaluate"].upstream == ["cnn@0", "cnn@1"]
+
+
+def test_missing_input_names_stage_and_closest():
+    with pytest.raises(MFMError, match="stage b declares input 'tactile.imgs', which is no stage;"
+                                       " closest stage: tactile.images"):
+        graph(("tactile.images", []), ("b", ["tactile.imgs"]))
+
+
+def test_cycle_is_reported_with_its_path():
+    with pytest.raises(MFMError, match=r"cycle: (a -> b -> c -> a|b -> c -> a -> b|"
+                                       r"c -> a -> b -> c)"):
+        graph(("a", ["c"]), ("b", ["a"]), ("c", ["b"]), ("d", []))
+
+
+def test_self_input_is_an_error():
+    with pytest.raises(MFMError, match="declares itself as an input"):
+        graph(("a", ["a"]))
+
+
+def test_topological_order_is_deterministic():
+    specs = [("z", []), ("a", ["z"]), ("m", []), ("b", ["m", "a"])]
+    orders = {tuple(graph(*p).order) for p in (specs, specs[::-1])}
+    assert orders == {("m", "z", "a", "b")}
+
+
+def test_targets_pull_in_what_they_need_and_downstream():
+    g = graph(("raw", []), ("feat", ["raw"]), ("model", ["feat"]), ("report", ["model"]),
+              ("other", []))
+    assert g.select(["model"]) == ["raw", "feat", "model"]
+    assert g.select(["feat"], downstream=True) == ["raw", "feat", "model", "report"]
+    assert g.select([]) == g.order
+    assert g.select(["f*"]) == ["raw", "feat"]
+    with pytest.raises(MFMError, match="no stage matches target 'modle'; closest stage: model"):
+        g.select(["modle"])
+
+
+def test_declaration_errors():
+    with pytest.raises(MFMError, match="declares no outputs"):
+        stage("x")(f)
+    with pytest.raises(MFMError, match="must be relative"):
+        stage("x", outputs=["../escape"])(f)
+    with pytest.raises(MFMError, match="expected a dotted name"):
+        stage("x@y", outputs=["o"])(f)
+
+
+def test_mermaid_lists_edges():
+    text = render_mermaid(graph(("a", []), ("b", ["a"])))
+    assert text.splitlines()[0] == "flowchart TD" and "s0 --> s1" in text

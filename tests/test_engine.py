@@ -1,0 +1,489 @@
+"""The run-cache, change detection, status, failures and crashes, on toy stages."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import time
+
+import pytest
+
+from pipeline.runner import Engine
+from pipeline.workspace import Layout
+
+ALL = ("gen", "square@p", "square@q", "total", "side")
+
+
+def ran(ws, before):
+    """The stages whose body ran since ``before`` (a counts() snapshot)."""
+    after = ws.counts(*ALL)
+    return {s for s in ALL if after[s] > before[s]}
+
+
+def test_first_run_runs_everything_then_nothing(ws):
+    ws.mfm("run")
+    assert ws.counts(*ALL) == dict.fromkeys(ALL, 1)
+    assert ws.out("total", "sum.txt").read_text() == str(2 * (3 * 3 + 1))
+    r = ws.mfm("run")
+    assert ws.counts(*ALL) == dict.fromkeys(ALL, 1)
+    assert "5 up to date" in r.stdout
+    assert ws.mfm("status").returncode == 0
+
+
+def test_params_change_reruns_exactly_declarers_and_dependents(ws):
+    ws.mfm("run")
+    before = ws.counts(*ALL)
+    ws.params(TOY_PARAMS_WITH(offset=2))
+    st = ws.mfm("status", check=False)
+    assert st.returncode == 1
+    assert "square@p: params square.offset: 1 -> 2" in st.stdout
+    ws.mfm("run")
+    assert ran(ws, before) == {"square@p", "square@q", "total"}
+
+
+def test_unrelated_params_change_reruns_nothing(ws):
+    ws.mfm("run")
+    before = ws.counts(*ALL)
+    ws.params(TOY_PARAMS_WITH(unrelated=6))
+    assert ws.mfm("status").returncode == 0
+    ws.mfm("run")
+    assert ran(ws, before) == set()
+
+
+def test_set_override_reruns_declarers(ws):
+    ws.mfm("run")
+    before = ws.counts(*ALL)
+    ws.mfm("run", "--set", "side.word=bye")
+    assert ran(ws, before) == {"side"}
+    assert ws.out("side", "w.txt").read_text() == "bye"
+    # status defaults to the last run's profile and overrides
+    assert ws.mfm("status").returncode == 0
+    assert ws.mfm("status", "--set", "side.word=hello", check=False).returncode == 1
+
+
+def test_editing_a_stage_module_reruns_it_not_others(ws):
+    ws.mfm("run")
+    before = ws.counts(*ALL)
+    p = ws.root / "toy" / "side.py"
+    p.write_text(p.read_text().replace('ctx.params["side.word"]', 'ctx.params["side.word"] * 2'))
+    st = ws.mfm("status", check=False)
+    assert "side: code changed: toy/side.py" in st.stdout
+    ws.mfm("run")
+    assert ran(ws, before) == {"side"}
+
+
+def test_editing_a_shared_local_module_reruns_its_importers(ws):
+    ws.mfm("run")
+    before = ws.counts(*ALL)
+    p = ws.root / "toy" / "common.py"
+    p.write_text(p.read_text() + "\n\ndef unused():\n    return 1\n")
+    ws.mfm("run")
+    assert ran(ws, before) == set(ALL)
+
+
+def test_comment_only_edit_does_not_rerun(ws):
+    ws.mfm("run")
+    before = ws.counts(*ALL)
+    p = ws.root / "toy" / "side.py"
+    p.write_text("# a comment that changes nothing\n" + p.read_text())
+    ws.mfm("run")
+    assert ran(ws, before) == set()
+
+
+def test_revert_restores_from_the_run_cache(ws):
+    ws.mfm("run")
+    ws.params(TOY_PARAMS_WITH(n=4))
+    ws.mfm("run")
+    before = ws.counts(*ALL)
+    ws.params(TOY_PARAMS_WITH(n=3))
+    r = ws.mfm("run")
+    assert ran(ws, before) == set()  # nothing recomputed ...
+    assert "4 restored" in r.stdout
+    assert ws.out("total", "sum.txt").read_text() == "20"  # ... yet the old results are back
+    assert ws.mfm("status").returncode == 0
+
+
+def test_profiles_share_the_run_cache(ws):
+    ws.mfm("run", "--profile", "smoke")
+    ws.mfm("run", "--profile", "paper")
+    before = ws.counts(*ALL)
+    ws.mfm("run", "--profile", "smoke")
+    assert ran(ws, before) == set()
+    assert ws.lock()["profile"] == "smoke"
+
+
+def test_hand_edited_output_is_reported_and_rebuilt(ws):
+    ws.mfm("run")
+    f = ws.out("square@p", "y.txt")
+    os.chmod(f, 0o644)
+    f.write_text("p 999")
+    st = ws.mfm("status", check=False)
+    assert st.returncode == 1 and "square@p: output modified: y.txt" in st.stdout
+    before = ws.counts(*ALL)
+    ws.mfm("run")
+    assert ran(ws, before) == {"square@p"}  # same output again, so total stays up to date
+    assert ws.out("square@p", "y.txt").read_text() == "p 10"
+    assert ws.mfm("status").returncode == 0
+
+
+def test_deleted_output_is_reported_and_rebuilt(ws):
+    ws.mfm("run")
+    os.remove(ws.out("total", "parts/q.txt"))
+    st = ws.mfm("status", check=False)
+    assert "total: output missing: parts/q.txt" in st.stdout
+    ws.mfm("run")
+    assert ws.out("total", "parts/q.txt").read_text() == "10"
+
+
+def test_deleted_view_is_restored_without_rerun(ws):
+    ws.mfm("run")
+    os.remove(ws.root / "artifacts" / "side")
+    before = ws.counts(*ALL)
+    ws.mfm("run")
+    assert ran(ws, before) == set() and ws.out("side", "w.txt").read_text() == "hello"
+
+
+def test_up_to_date_status_reads_no_file_contents(ws):
+    ws.mfm("run")
+    ws.mfm("status")  # the first status after a run may hash what the run wrote
+    eng = Engine(Layout.at(ws.root), lock_defaults=True)
+    decisions = eng.status()
+    assert {d.state for d in decisions} == {"up to date"}
+    assert eng.cache.reads == 0
+
+
+def test_inputs_are_hashed_before_a_stage_runs(ws):
+    """The key is computed from the input as it was when the stage started (DVC #11058)."""
+    ws.mfm("run")
+    lock = ws.lock()
+    assert lock["stages"]["total"]["inputs"] == {
+        "square@p": lock["stages"]["square@p"]["outputs_hash"],
+        "square@q": lock["stages"]["square@q"]["outputs_hash"],
+    }
+
+
+def test_lock_records_params_hashes_and_environment(ws):
+    ws.mfm("run")
+    raw = (ws.root / "artifacts" / "mfm.lock").read_text()
+    lock = json.loads(raw)
+    assert raw == json.dumps(lock, sort_keys=True, indent=1) + "\n"  # sorted keys
+    e = lock["stages"]["gen"]
+    assert e["params"] == {"gen.n": 3, "seed": 0, "threads": 1}
+    assert set(e["outputs"]) == {"x.txt", "metrics.json"}
+    assert e["metrics"] == {"n": 3}
+    assert e["wall_time_s"] >= 0 and e["peak_memory_mb"] > 0
+    assert {"python", "torch", "numpy", "threads", "cpu_flags"} <= set(e["env"])
+    import hashlib
+
+    assert e["outputs"]["x.txt"]["hash"] == hashlib.sha256(b"3").hexdigest()
+
+
+def test_stage_reads_only_declared_params(empty_ws):
+    ws = empty_ws
+    ws.write("toy/s.py", """
+        from pipeline import stage
+
+        @stage("s", params=["a"], outputs=["o"])
+        def s(ctx):
+            (ctx.out / "o").write_text(str(ctx.params["b"]))
+    """)
+    ws.write("toy/registry.py", "import toy.s  # noqa\n")
+    ws.params("a = 1\nb = 2\n")
+    r = ws.mfm("run", check=False)
+    assert r.returncode == 1
+    log = (ws.root / "artifacts" / "logs" / "s.log").read_text()
+    assert "reads params key 'b' but did not declare it" in log
+
+
+def test_undeclared_and_missing_outputs_fail_the_stage(empty_ws):
+    ws = empty_ws
+    ws.write("toy/s.py", """
+        from pipeline import stage
+
+        @stage("extra", outputs=["a"])
+        def extra(ctx):
+            (ctx.out / "a").write_text("1")
+            (ctx.out / "b").write_text("2")
+
+        @stage("missing", outputs=["a", "c"])
+        def missing(ctx):
+            (ctx.out / "a").write_text("1")
+    """)
+    ws.write("toy/registry.py", "import toy.s  # noqa\n")
+    ws.params("")
+    r = ws.mfm("run", "--keep-going", check=False)
+    assert r.returncode == 1
+    assert "stage extra wrote undeclared file(s) b" in r.stderr
+    assert "stage missing did not write declared output(s) c" in r.stderr
+    assert not (ws.root / "artifacts" / "extra").exists()
+
+
+# --- failures, crashes, locking ------------------------------------------------------------
+
+FAILING = """
+    import os, signal, time
+    from pathlib import Path
+    from pipeline import stage
+
+    MODE = Path(__file__).with_name("mode").read_text().strip()
+
+    @stage("base", outputs=["b.txt"])
+    def base(ctx):
+        (ctx.out / "b.txt").write_text("base")
+
+    @stage("flaky", inputs=["base"], outputs=["big.bin", "done.txt"])
+    def flaky(ctx):
+        with open(ctx.out / "big.bin", "wb") as f:
+            f.write(b"x" * 100_000)
+            f.flush()
+            if MODE == "raise":
+                raise RuntimeError("boom in flaky")
+            if MODE == "kill":
+                os.kill(os.getpid(), signal.SIGKILL)
+            if MODE == "hang":
+                Path(ctx.root, "started").write_text("1")
+                time.sleep(60)
+        (ctx.out / "done.txt").write_text("ok")
+
+    @stage("after", inputs=["flaky"], outputs=["a.txt"])
+    def after(ctx):
+        (ctx.out / "a.txt").write_text("after")
+
+    @stage("independent", outputs=["i.txt"])
+    def independent(ctx):
+        time.sleep(0.5)
+        (ctx.out / "i.txt").write_text("i")
+"""
+
+
+@pytest.fixture
+def failing(empty_ws):
+    ws = empty_ws
+    ws.write("toy/f.py", FAILING)
+    ws.write("toy/mode", "ok")
+    ws.write("toy/registry.py", "import toy.f  # noqa\n")
+    ws.params("")
+    return ws
+
+
+def _snapshot(ws):
+    art = ws.root / "artifacts"
+    lock = (art / "mfm.lock").read_text() if (art / "mfm.lock").exists() else None
+    cache = sorted(p.name for p in (art / "cache").iterdir()) if (art / "cache").exists() else []
+    return lock, cache
+
+
+@pytest.mark.parametrize("mode", ["raise", "kill"])
+def test_failing_stage_leaves_nothing_and_next_run_completes(failing, mode):
+    ws = failing
+    ws.mfm("run", "base")
+    lock0, cache0 = _snapshot(ws)
+    ws.write("toy/mode", mode)
+    r = ws.mfm("run", check=False)
+    assert r.returncode == 1
+    assert "stage flaky failed" in r.stderr and "flaky.log" in r.stderr
+    if mode == "raise":
+        assert "RuntimeError: boom in flaky" in r.stderr
+        assert "boom in flaky" in (ws.root / "artifacts/logs/flaky.log").read_text()
+    else:
+        assert "killed by signal 9" in r.stderr
+    assert not (ws.root / "artifacts" / "flaky").exists()
+    assert not (ws.root / "artifacts" / "after").exists()
+    lock1, cache1 = _snapshot(ws)
+    assert cache1 == cache0 and lock1 == lock0  # no half-written entry, lock untouched
+    assert not any((ws.root / "artifacts" / "tmp").glob("flaky*"))
+    ws.write("toy/mode", "ok")
+    ws.mfm("run")
+    assert ws.out("after", "a.txt").read_text() == "after"
+
+
+def test_sigkill_of_the_whole_run_mid_write(failing):
+    ws = failing
+    ws.mfm("run", "base")
+    lock0, cache0 = _snapshot(ws)
+    ws.write("toy/mode", "hang")
+    p = ws.popen("run", "flaky")
+    deadline = time.time() + 30
+    while not (ws.root / "started").exists():
+        assert time.time() < deadline and p.poll() is None
+        time.sleep(0.05)
+    os.killpg(p.pid, signal.SIGKILL)  # the engine and its stage process
+    p.wait()
+    assert _snapshot(ws) == (lock0, cache0)
+    assert not (ws.root / "artifacts" / "flaky").exists()
+    ws.write("toy/mode", "ok")
+    r = ws.mfm("run")
+    assert "flaky" in r.stdout and ws.out("after", "a.txt").read_text() == "after"
+    assert not (ws.root / "artifacts" / "tmp").exists() or not any(
+        (ws.root / "artifacts" / "tmp").iterdir())
+
+
+def test_failure_stops_dependents_keep_going_finishes_independent(failing):
+    ws = failing
+    ws.write("toy/mode", "raise")
+    r = ws.mfm("run", "--keep-going", check=False)
+    assert r.returncode == 1
+    assert ws.out("independent", "i.txt").read_text() == "i"
+    assert "after" in r.stdout and "skipped" in r.stdout
+    assert not (ws.root / "artifacts" / "after").exists()
+
+
+def test_second_concurrent_run_is_refused(failing):
+    ws = failing
+    ws.write("toy/mode", "hang")
+    p = ws.popen("run", "flaky")
+    try:
+        deadline = time.time() + 30
+        while not (ws.root / "started").exists():
+            assert time.time() < deadline and p.poll() is None
+            time.sleep(0.05)
+        t = time.perf_counter()
+        r = ws.mfm("run", "independent", check=False)
+        assert time.perf_counter() - t < 10  # refused at once, not queued
+        assert r.returncode == 2
+        assert "another mfm run holds" in r.stderr and f"pid {p.pid}" in r.stderr
+    finally:
+        os.killpg(p.pid, signal.SIGKILL)
+        p.wait()
+
+
+# --- parallelism ---------------------------------------------------------------------------
+
+SLOW = """
+    import time
+    from pipeline import stage
+
+    for _name in ("slow_a", "slow_b"):
+        def _make(name):
+            @stage(name, outputs=["out.txt"])
+            def body(ctx):
+                t0 = time.time()
+                time.sleep(1.5)
+                (ctx.out / "out.txt").write_text(name)
+                with open(ctx.root / "spans", "a") as f:
+                    f.write(f"{t0} {time.time()}\\n")
+            return body
+        _make(_name)
+
+    @stage("join", inputs=["slow_a", "slow_b"], outputs=["j.txt"])
+    def join(ctx):
+        (ctx.out / "j.txt").write_text(ctx.input("slow_a", "out.txt").read_text()
+                                       + ctx.input("slow_b", "out.txt").read_text())
+"""
+
+
+def test_jobs_2_runs_independent_stages_concurrently(empty_ws, tmp_path):
+    from conftest import Workspace
+
+    results = {}
+    for jobs in (1, 2):
+        ws = Workspace(tmp_path / f"ws{jobs}")
+        ws.write("toy/slow.py", SLOW)
+        ws.write("toy/registry.py", "import toy.slow  # noqa\n")
+        ws.params("")
+        ws.mfm("run", "--jobs", str(jobs))
+        spans = sorted(tuple(map(float, line.split()))
+                       for line in (ws.root / "spans").read_text().splitlines())
+        overlap = spans[0][1] > spans[1][0]
+        results[jobs] = (overlap, {n: e["outputs"] for n, e in ws.lock()["stages"].items()})
+    assert results[2][0], "with --jobs 2 the two slow stages did not overlap"
+    assert not results[1][0]
+    assert results[1][1] == results[2][1]  # same outputs, byte for byte
+
+
+# --- recording stages ----------------------------------------------------------------------
+
+RECORDING = """
+    from pathlib import Path
+    from pipeline import stage
+    from toy.common import bump
+
+    @stage("record", recording=True, params=["rec.n"], outputs=["sim/session.txt", "sim/more/"])
+    def record(ctx):
+        bump(ctx)
+        (ctx.out / "sim").mkdir()
+        (ctx.out / "sim" / "session.txt").write_text(f"recorded {ctx.params['rec.n']}")
+        (ctx.out / "sim" / "more").mkdir()
+        (ctx.out / "sim" / "more" / "a.txt").write_text("a")
+
+    @stage("use", inputs=["record"], outputs=["u.txt"])
+    def use(ctx):
+        bump(ctx)
+        (ctx.out / "u.txt").write_text(ctx.input("record", "sim/session.txt").read_text())
+"""
+
+
+@pytest.fixture
+def rec(ws):
+    ws.write("toy/rec.py", RECORDING)
+    ws.write("toy/registry.py", "import toy.rec  # noqa\n")
+    ws.params("rec.n = 1\n")
+    return ws
+
+
+def test_recording_stage_is_frozen_once_present(rec):
+    ws = rec
+    ws.mfm("run")
+    raw = ws.root / "data_raw" / "sim" / "session.txt"
+    assert raw.read_text() == "recorded 1" and ws.count("record") == 1
+    ws.params("rec.n = 2\n")  # would change the recording: but raw data is never overwritten
+    r = ws.mfm("run")
+    assert ws.count("record") == 1 and raw.read_text() == "recorded 1"
+    assert "frozen" in r.stdout
+    st = ws.mfm("status")
+    assert "recorded with other code or params; frozen" in st.stdout
+    ws.mfm("run", "--force")  # --force without naming the recording stage leaves it alone
+    assert ws.count("record") == 1 and raw.read_text() == "recorded 1"
+
+
+def test_recording_force_named_keeps_the_old_data(rec):
+    ws = rec
+    ws.mfm("run")
+    ws.params("rec.n = 2\n")
+    ws.mfm("run", "record", "--force")
+    raw = ws.root / "data_raw" / "sim" / "session.txt"
+    assert raw.read_text() == "recorded 2" and ws.count("record") == 2
+    kept = list((ws.root / "data_raw" / ".superseded").rglob("session.txt"))
+    assert [k.read_text() for k in kept] == ["recorded 1"]
+    before = ws.count("use")
+    ws.mfm("run")
+    assert ws.count("use") == before + 1  # the new raw data flows downstream
+
+
+def test_recording_writes_only_missing_outputs(rec):
+    ws = rec
+    ws.mfm("run")
+    raw = ws.root / "data_raw" / "sim" / "session.txt"
+    raw.write_text("real robot log")  # a lab drops its own log in place
+    os.remove(ws.root / "data_raw" / "sim" / "more" / "a.txt")
+    ws.mfm("run")
+    assert raw.read_text() == "real robot log"  # never overwritten
+    assert (ws.root / "data_raw" / "sim" / "more" / "a.txt").exists()  # the missing one recorded
+    assert ws.out("use", "u.txt").read_text() == "real robot log"
+
+
+def test_external_raw_data_is_taken_as_given(rec):
+    ws = rec
+    (ws.root / "data_raw" / "sim" / "more").mkdir(parents=True)
+    (ws.root / "data_raw" / "sim" / "session.txt").write_text("lab log")
+    (ws.root / "data_raw" / "sim" / "more" / "x").write_text("x")
+    ws.mfm("run")
+    assert ws.count("record") == 0
+    assert ws.out("use", "u.txt").read_text() == "lab log"
+    assert "raw data not recorded by this pipeline" in ws.mfm("status").stdout
+
+
+# --- helpers ---------------------------------------------------------------------------------
+
+
+def TOY_PARAMS_WITH(**changes):
+    from conftest import TOY_PARAMS
+
+    text = TOY_PARAMS
+    repl = {"offset": ("offset = 1", "offset = {}"), "n": ("n = 3", "n = {}"),
+            "unrelated": ("unrelated = 5", "unrelated = {}")}
+    for k, v in changes.items():
+        old, new = repl[k]
+        text = text.replace(old, new.format(v))
+    return text
