@@ -7,13 +7,17 @@ import importlib
 import logging
 import os
 import sys
-from collections.abc import Callable, Iterable, Mapping
+import time
+from collections import deque
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from concurrent.futures import Executor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from .errors import MFMError
+
+_END = object()
 
 
 class DeclaredParams(Mapping[str, Any]):
@@ -195,21 +199,30 @@ class Context:
         and the local executor the calls run in this process. A progress bar with an ETA shows
         on a terminal; the log gets a line when the map is done.
         """
+        return list(self.imap(fn, items, desc=desc))
+
+    def imap(
+        self, fn: Callable[[Any], Any], items: Iterable[Any], desc: str | None = None,
+        window: int | None = None,
+    ) -> Iterator[Any]:
+        """Like :meth:`map` but yields results in input order as they are ready, with at most
+        ``window`` calls in flight (default 4 per worker), so big results can be written out as
+        they come instead of held in memory all at once."""
         from tqdm import tqdm
 
         items = list(items)
         label = desc or f"{self.name}: {getattr(fn, '__name__', 'map')}"
         bar = tqdm(total=len(items), desc=label, unit="item", disable=not sys.stderr.isatty())
-        results: list[Any] = [None] * len(items)
+        t0 = time.perf_counter()
+        next_log = 0.1
         try:
             local = self.executor_url in (None, "", "process", "local")
             if local and (self.workers <= 1 or len(items) <= 1):
-                for i, x in enumerate(items):
-                    results[i] = fn(x)
+                for done, x in enumerate(items, 1):
+                    yield fn(x)
                     bar.update()
+                    next_log = self._progress(label, done, len(items), t0, next_log)
             else:
-                from concurrent.futures import as_completed
-
                 module, qualname = fn.__module__, fn.__qualname__
                 if "<" in qualname or module == "__main__":
                     raise MFMError(
@@ -217,17 +230,36 @@ class Context:
                         f"module-level function so workers can import it"
                     )
                 ex = self.executor()
-                futures = {
-                    ex.submit(_call_by_name, str(self.root), module, qualname, x): i
-                    for i, x in enumerate(items)
-                }
-                for fut in as_completed(futures):
-                    results[futures[fut]] = fut.result()
+                window = window or 4 * max(1, self.workers)
+                pending: deque[Any] = deque()
+                it = iter(items)
+                done = 0
+                for x in it:
+                    pending.append(ex.submit(_call_by_name, str(self.root), module, qualname, x))
+                    if len(pending) >= window:
+                        break
+                while pending:
+                    result = pending.popleft().result()
+                    nxt = next(it, _END)
+                    if nxt is not _END:
+                        pending.append(
+                            ex.submit(_call_by_name, str(self.root), module, qualname, nxt))
+                    done += 1
                     bar.update()
+                    next_log = self._progress(label, done, len(items), t0, next_log)
+                    yield result
         finally:
             bar.close()
-        self.log.info("%s: %d items done", label, len(items))
-        return results
+        self.log.info("%s: %d items done in %.1f s", label, len(items), time.perf_counter() - t0)
+
+    def _progress(self, label: str, done: int, total: int, t0: float, next_log: float) -> float:
+        """A log line at every 10 %, with the ETA (the terminal has the live bar)."""
+        if total and done / total >= next_log:
+            el = time.perf_counter() - t0
+            eta = el / done * (total - done)
+            self.log.info("%s: %d/%d, %.0f s elapsed, ETA %.0f s", label, done, total, el, eta)
+            return next_log + 0.1
+        return next_log
 
     def close(self) -> None:
         if self._executor is not None:

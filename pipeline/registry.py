@@ -156,7 +156,23 @@ def load_declarations(root: Path, modules: list[str]) -> dict[str, StageDecl]:
                     f"(params.toml [mfm] registry)"
                 ) from None
             raise
-    return dict(_DECLS)
+    # declarations live in one registry per process: keep those of this workspace's modules
+    return {n: d for n, d in _DECLS.items() if _under(root, d.func)}
+
+
+def _under(root: Path, func: Callable[..., Any]) -> bool:
+    mod = sys.modules.get(func.__module__)
+    f = getattr(mod, "__file__", None)
+    if f is None:
+        return True
+    p = Path(f)
+    for a, b in ((p, root), (p.resolve(), root.resolve())):
+        try:
+            a.relative_to(b)
+            return True
+        except ValueError:
+            pass
+    return False
 
 
 def _subst(text: str, item: str | None) -> str:

@@ -55,3 +55,27 @@ def test_unknown_executor_is_an_error(empty_ws):
     assert r.returncode == 1
     assert "expected 'process' or dask://HOST:PORT" in (
         ws.root / "artifacts" / "logs" / "mapped.log").read_text()
+
+
+IMAP_STAGES = """
+    import time
+    from pipeline import stage
+
+    def slow_echo(x):
+        time.sleep(0.05 * (x % 3))
+        return x
+
+    @stage("streamed", outputs=["r.txt"])
+    def streamed(ctx):
+        seen = list(ctx.imap(slow_echo, range(30), window=4))
+        (ctx.out / "r.txt").write_text(" ".join(map(str, seen)))
+"""
+
+
+def test_imap_streams_in_order_with_a_bounded_window(empty_ws):
+    ws = empty_ws
+    ws.write("toy/im.py", IMAP_STAGES)
+    ws.write("toy/registry.py", "import toy.im  # noqa\n")
+    ws.params("")
+    ws.mfm("run", "--workers", "2")
+    assert ws.out("streamed", "r.txt").read_text() == " ".join(map(str, range(30)))
