@@ -9,7 +9,6 @@ it to benchmarks/results/bench_engine.json. Usage: python benchmarks/bench_engin
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import shutil
 import statistics
@@ -20,7 +19,8 @@ import textwrap
 import time
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parents[1]
+from common import REPO, mfm_command, write_result
+
 sys.path.insert(0, str(REPO))
 
 BIG = """
@@ -56,9 +56,7 @@ def make_ws(root: Path, stages: str) -> Path:
 
 # The installed console script, as a user runs it; bytecode caching on as on a user's machine
 # (a PYTHONDONTWRITEBYTECODE=1 environment recompiles the engine at every start).
-MFM = [str(Path(sys.executable).with_name("mfm"))]
-if not Path(MFM[0]).exists():
-    MFM = [sys.executable, "-m", "pipeline"]
+MFM = mfm_command()
 ENV = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
 ENV["PYTHONPATH"] = str(REPO)
 
@@ -217,10 +215,7 @@ def main() -> None:
             "noop_overhead_under_20ms": overhead["overhead_per_noop_stage_ms"] < 20,
         },
     }
-    out = REPO / "benchmarks" / "results" / "bench_engine.json"
-    out.parent.mkdir(exist_ok=True)
-    out.write_text(json.dumps(result, indent=1, sort_keys=True) + "\n")
-    print(json.dumps(result, indent=1, sort_keys=True))
+    write_result("bench_engine", result)
 
 
 if __name__ == "__main__":

@@ -12,7 +12,7 @@ HERE = Path(__file__).resolve().parent
 
 def main() -> int:
     results, failed = {}, []
-    for script in sorted(HERE.glob("bench_*.py")):
+    for script in sorted(HERE.glob("bench_*.py")):  # each writes results/<name>.json too
         print(f"== {script.name}", file=sys.stderr, flush=True)
         r = subprocess.run([sys.executable, str(script), *sys.argv[1:]], capture_output=True,
                            text=True)

@@ -157,3 +157,27 @@ def ws(tmp_path: Path) -> Workspace:
 @pytest.fixture
 def empty_ws(tmp_path: Path) -> Workspace:
     return Workspace(tmp_path / "ws")
+
+
+def project_workspace(root: Path) -> Workspace:
+    """A scratch workspace running this project's own stages and params.toml."""
+    root.mkdir(parents=True)
+    (root / "params.toml").write_text((REPO / "params.toml").read_text())
+    (root / "stages").symlink_to(REPO / "stages")
+    w = Workspace.__new__(Workspace)
+    w.root = root
+    return w
+
+
+TINY_CH3 = ["--set", "tactile.protocol.ch3.sessions=2", "--set",
+            "tactile.protocol.ch3.angle_step_deg=120.0", "--set",
+            "tactile.protocol.ch3.replicates=1", "--set", "tactile.protocol.ch3.speeds=[0.04]"]
+
+
+@pytest.fixture(scope="session")
+def tiny_ch3(tmp_path_factory) -> Workspace:
+    """A project workspace with a tiny ch3 recording: 2 sessions of 3 trials (0, 120, 240 deg)."""
+    ws = project_workspace(tmp_path_factory.mktemp("tiny") / "ws")
+    ws.mfm("run", "tactile.record@ch3", "--profile", "paper", "--workers", "2", *TINY_CH3,
+           timeout=600)
+    return ws

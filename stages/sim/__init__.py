@@ -1,0 +1,1 @@
+"""Simulator pieces shared by both testbeds (the generated WAM)."""

@@ -1,0 +1,1 @@
+"""Tactile directionality (Chapters 2-3): BioTac model, testbed, preprocessing, models."""

@@ -1,0 +1,254 @@
+"""A physically motivated model of the BioTac's outputs from a fingertip's contact state.
+
+No simulator import: it maps, frame by frame at 100 Hz, what a contact does to the skin (normal
+force, where on the pad, how far the skin is shifted tangentially over the core, whether it
+slips) to the 19 electrode impedances (12-bit counts), PDC, PAC (22 samples per frame), TDC and
+TAC. docs/biotac-model.md gives every modelling choice and its source.
+
+The electrode impedance rises where the conductive fluid layer over an electrode thins (the skin
+is pressed toward the core) and falls where the skin bulges away. A normal load thins the layer
+under and around the contact; a tangential shift of the skin over the core pushes fluid ahead of
+the shift (the leading side thins) and draws the skin away behind it (the trailing side bulges).
+The response saturates (the layer cannot get thinner than zero, and a bulge is bounded by the
+fluid volume) and lags (the skin is viscoelastic).
+
+Frames. The sensor frame is the one of ../shared/facts/biotac.md: +x along the finger toward the
+tip, y lateral, z < 0 on the pad. At a contact angle phi between the finger axis and the contact
+surface, the contact normal (outward from the sensor) is n = (sin phi, 0, -cos phi) and the
+contact lies on the tip where the skin surface has that normal. Tangential quantities are 2-D
+vectors in the contact plane, in the basis (lateral = +y, distal = the in-plane direction toward
+the tip); lengths in metres, forces in newtons.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+# Electrode positions (mm) and outward normals, standard BioTac (biotac.md, table 1.1).
+ELECTRODE_POS_MM = np.array([
+    [0.993, -4.855, -1.116], [-2.700, -3.513, -3.670], [-6.200, -3.513, -3.670],
+    [-8.000, -4.956, -1.116], [-10.500, -3.513, -3.670], [-13.400, -4.956, -1.116],
+    [4.763, 0.000, -2.330], [3.031, -1.950, -3.330], [3.031, 1.950, -3.330],
+    [1.299, 0.000, -4.330], [0.993, 4.855, -1.116], [-2.700, 3.513, -3.670],
+    [-6.200, 3.513, -3.670], [-8.000, 4.956, -1.116], [-10.500, 3.513, -3.670],
+    [-13.400, 4.956, -1.116], [-2.800, 0.000, -5.080], [-9.800, 0.000, -5.080],
+    [-13.600, 0.000, -5.080],
+])
+ELECTRODE_NORMALS = np.array([
+    [0.196, -0.956, -0.220], [0.0, -0.692, -0.722], [0.0, -0.692, -0.722],
+    [0.0, -0.976, -0.220], [0.0, -0.692, -0.722], [0.0, -0.976, -0.220],
+    [0.5, 0.0, -0.866], [0.5, 0.0, -0.866], [0.5, 0.0, -0.866], [0.5, 0.0, -0.866],
+    [0.196, 0.956, -0.220], [0.0, 0.692, -0.722], [0.0, 0.692, -0.722],
+    [0.0, 0.976, -0.220], [0.0, 0.692, -0.722], [0.0, 0.976, -0.220],
+    [0.0, 0.0, -1.0], [0.0, 0.0, -1.0], [0.0, 0.0, -1.0],
+])
+N_ELECTRODES = 19
+PAC_PER_FRAME = 22
+FRAME_S = 0.01
+#: Electrode index pairs that swap under the lateral mirror y -> -y (1-based 1<->11, 2<->12, ...).
+LATERAL_MIRROR = np.array([10, 11, 12, 13, 14, 15, 6, 8, 7, 9, 0, 1, 2, 3, 4, 5, 16, 17, 18])
+CONTACT_RADIUS_MM = 5.5  # Lin, Fishel and Loeb (ICRA 2013): contact points project to 5.5 mm
+
+
+@dataclass
+class BioTacParams:
+    """Constants of the model; the defaults are calibrated to the sensor facts of biotac.md."""
+
+    # skin and fluid mechanics
+    indent_max_mm: float = 2.0        # fluid layer over the core is ~2-3 mm thick
+    indent_force_n: float = 3.0       # force scale of the saturating indentation
+    spread_mm: float = 4.2            # radius of the thinned patch around the contact
+    facing_power: float = 2.0         # electrodes turned away from the contact feel less
+    shear_gain: float = 1.1           # leading-side thinning per mm of skin shift
+    shear_spread_mm: float = 5.0
+    shear_force_scale_n: float = 2.0  # skin engagement grows with the normal load
+    shift_carry: float = 0.35         # the pressed patch moves with the skin by this fraction
+    # impedance response (counts)
+    compress_max: float = 1350.0      # saturation of the impedance rise
+    compress_scale_mm: float = 1.1
+    bulge_max: float = 420.0          # a bulge is bounded by the fluid volume
+    bulge_scale_mm: float = 0.8
+    # viscoelastic lag: a fast part and a slow part with time constant tau
+    fast_fraction: float = 0.7
+    lag_tau_s: float = 0.08
+    # noise and drift (counts)
+    noise_std: float = 5.0
+    drift_std_per_s: float = 0.15
+    # fluid pressure: 100 Pa per count, contact area ~1.5 cm^2
+    pdc_pa_per_count: float = 100.0
+    pdc_area_m2: float = 1.5e-4
+    pdc_max_count: float = 900.0
+    pdc_noise_std: float = 2.0
+    # vibration: 2 Pa per count, broadband bursts while slipping
+    pac_noise_std: float = 3.0
+    pac_counts_per_mm_s: float = 1.5
+    # temperature
+    tdc_noise_std: float = 1.0
+    tac_noise_std: float = 2.0
+
+
+@dataclass
+class SensorInstance:
+    """What differs from one physical sensor to another, and from session to session."""
+
+    baseline: np.ndarray          # (19,) electrode counts at rest
+    gain: np.ndarray              # (19,) per-electrode sensitivity factor
+    pdc0: float
+    pac0: float
+    tdc0: float
+    tac0: float
+    contact_offset_mm: np.ndarray = field(default_factory=lambda: np.zeros(2))
+
+    @classmethod
+    def draw(cls, rng: np.random.Generator) -> SensorInstance:
+        """A new sensor: baselines of 2,000-3,300 counts (biotac.md 3), gains within 10 %."""
+        return cls(
+            baseline=rng.uniform(2000.0, 3300.0, N_ELECTRODES),
+            gain=rng.uniform(0.9, 1.1, N_ELECTRODES),
+            pdc0=float(rng.uniform(1850.0, 2150.0)),
+            pac0=float(rng.uniform(2000.0, 2100.0)),
+            tdc0=float(rng.uniform(2500.0, 2800.0)),
+            tac0=float(rng.uniform(1950.0, 2150.0)),
+        )
+
+    def for_session(self, rng: np.random.Generator) -> SensorInstance:
+        """The same sensor on another day: baseline drift and gain changes of a few percent."""
+        return SensorInstance(
+            baseline=self.baseline + rng.normal(0.0, 25.0, N_ELECTRODES),
+            gain=self.gain * rng.normal(1.0, 0.03, N_ELECTRODES),
+            pdc0=self.pdc0 + float(rng.normal(0.0, 15.0)),
+            pac0=self.pac0,
+            tdc0=self.tdc0 + float(rng.normal(0.0, 10.0)),
+            tac0=self.tac0,
+            contact_offset_mm=self.contact_offset_mm.copy(),
+        )
+
+
+def contact_frame(contact_angle: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(normal, lateral, distal) unit vectors of the contact plane in the sensor frame."""
+    n = np.array([math.sin(contact_angle), 0.0, -math.cos(contact_angle)])
+    lateral = np.array([0.0, 1.0, 0.0])
+    distal = np.array([math.cos(contact_angle), 0.0, math.sin(contact_angle)])
+    return n, lateral, distal
+
+
+def _soft(x: np.ndarray, scale: float, limit: float) -> np.ndarray:
+    return limit * np.tanh(x / scale)
+
+
+def electrode_deformation(
+    params: BioTacParams,
+    contact_angle: float,
+    normal_force: np.ndarray | float,
+    skin_shift_m: np.ndarray,
+    contact_offset_mm: np.ndarray,
+) -> np.ndarray:
+    """Thinning of the fluid layer over each electrode (mm; negative = bulge), instantaneous.
+
+    Vectorised over frames: ``normal_force`` (n,) N and ``skin_shift_m`` (n, 2), the skin's
+    displacement over the core (lateral, distal) in metres, give (n, 19); scalars and (2,) give
+    (19,). ``contact_offset_mm`` moves the contact on the pad (a regrasp never lands on the same
+    spot).
+    """
+    force = np.atleast_1d(np.asarray(normal_force, dtype=float))
+    shift_mm = np.atleast_2d(np.asarray(skin_shift_m, dtype=float)) * 1000.0
+    n, lat, dist = contact_frame(contact_angle)
+    centre = CONTACT_RADIUS_MM * n + contact_offset_mm[0] * lat + contact_offset_mm[1] * dist
+    r = ELECTRODE_POS_MM - centre
+    u = np.stack([r @ lat, r @ dist], axis=1)  # in-plane offsets of the electrodes (mm), (19, 2)
+    facing = np.clip(ELECTRODE_NORMALS @ n, 0.0, None) ** params.facing_power
+    loaded = force > 0.0
+    f = np.where(loaded, force, 0.0)
+    # normal load: a pressed patch, carried partly along with the skin
+    depth = params.indent_max_mm * (1.0 - np.exp(-f / params.indent_force_n))
+    v = u[None, :, :] - params.shift_carry * shift_mm[:, None, :]
+    press = depth[:, None] * np.exp(-(v * v).sum(2) / (2.0 * params.spread_mm**2))
+    # tangential shift: the leading side thins, the trailing side bulges
+    engage = 1.0 - np.exp(-f / params.shear_force_scale_n)
+    along = shift_mm @ u.T / params.shear_spread_mm
+    shear = params.shear_gain * engage[:, None] * along * np.exp(
+        -(u * u).sum(1) / (2.0 * params.shear_spread_mm**2))[None, :]
+    out = np.where(loaded[:, None], facing[None, :] * (press + shear), 0.0)
+    return out[0] if np.ndim(normal_force) == 0 else out
+
+
+def impedance_change(params: BioTacParams, deformation_mm: np.ndarray) -> np.ndarray:
+    """Counts from thinning: saturating rise for compression, smaller bounded fall for bulge."""
+    return np.where(
+        deformation_mm >= 0.0,
+        _soft(deformation_mm, params.compress_scale_mm, params.compress_max),
+        _soft(deformation_mm, params.bulge_scale_mm, params.bulge_max),
+    )
+
+
+class BioTacModel:
+    """Streams sensor frames for one fingertip: call :meth:`frame` once per 10 ms.
+
+    The state carries the viscoelastic lag, the slow baseline drift and the noise generator, so
+    one instance serves one sensor through one trial (or a whole session).
+    """
+
+    def __init__(self, sensor: SensorInstance, contact_angle: float, rng: np.random.Generator,
+                 params: BioTacParams | None = None):
+        self.p = params or BioTacParams()
+        self.sensor = sensor
+        self.contact_angle = contact_angle
+        self.rng = rng
+        self.slow = np.zeros(N_ELECTRODES)
+        self.slow_pdc = 0.0
+        self.drift = np.zeros(N_ELECTRODES)
+
+    def frames(self, normal_force: np.ndarray, skin_shift_m: np.ndarray,
+               slip_speed: np.ndarray, in_contact: np.ndarray) -> dict[str, np.ndarray]:
+        """Consecutive 100 Hz samples at once: (n,) inputs (``skin_shift_m`` (n, 2)) give
+        electrodes (n, 19), pdc (n,), pac (n, 22), tdc (n,), tac (n,) as int16 counts."""
+        p, s = self.p, self.sensor
+        contact = np.asarray(in_contact, dtype=bool)
+        force = np.where(contact, np.asarray(normal_force, dtype=float), 0.0)
+        slip = np.where(contact, np.asarray(slip_speed, dtype=float), 0.0)
+        n = len(force)
+        deform = electrode_deformation(p, self.contact_angle, force,
+                                       np.asarray(skin_shift_m, dtype=float).reshape(n, 2),
+                                       s.contact_offset_mm)
+        inst = impedance_change(p, deform) * s.gain
+        pressure = force / p.pdc_area_m2 / p.pdc_pa_per_count
+        pdc_inst = p.pdc_max_count * np.tanh(pressure / p.pdc_max_count)
+        # viscoelastic lag: y = fast * x + (1 - fast) * lowpass(x, tau)
+        a = 1.0 - math.exp(-FRAME_S / p.lag_tau_s)
+        slow = np.empty_like(inst)
+        slow_pdc = np.empty(n)
+        y, yp = self.slow, self.slow_pdc
+        for k in range(n):
+            y = y + a * (inst[k] - y)
+            yp = yp + a * (pdc_inst[k] - yp)
+            slow[k], slow_pdc[k] = y, yp
+        self.slow, self.slow_pdc = y, yp
+        change = p.fast_fraction * inst + (1.0 - p.fast_fraction) * slow
+        steps = self.rng.normal(0.0, p.drift_std_per_s * math.sqrt(FRAME_S), (n, N_ELECTRODES))
+        drift = self.drift + np.cumsum(steps, axis=0)
+        self.drift = drift[-1]
+        e = s.baseline + drift + change + self.rng.normal(0.0, p.noise_std, (n, N_ELECTRODES))
+        pdc = (s.pdc0 + p.fast_fraction * pdc_inst + (1 - p.fast_fraction) * slow_pdc
+               + self.rng.normal(0.0, p.pdc_noise_std, n))
+        burst = p.pac_counts_per_mm_s * slip * 1000.0
+        pac = (s.pac0 + self.rng.normal(0.0, p.pac_noise_std, (n, PAC_PER_FRAME))
+               + burst[:, None] * self.rng.normal(0.0, 1.0, (n, PAC_PER_FRAME)))
+        tdc = s.tdc0 + self.rng.normal(0.0, p.tdc_noise_std, n)
+        tac = s.tac0 + self.rng.normal(0.0, p.tac_noise_std, n)
+
+        def counts(x: np.ndarray) -> np.ndarray:
+            return np.clip(np.rint(x), 0, 4095).astype(np.int16)
+
+        return {"electrodes": counts(e), "pdc": counts(pdc), "pac": counts(pac),
+                "tdc": counts(tdc), "tac": counts(tac)}
+
+    def frame(self, normal_force: float, skin_shift_m: np.ndarray, slip_speed: float,
+              in_contact: bool = True) -> dict[str, np.ndarray | int]:
+        """One 100 Hz sample (a real-time stream): electrodes (19,), pdc, pac (22,), tdc, tac."""
+        out = self.frames(np.array([normal_force]), np.asarray(skin_shift_m).reshape(1, 2),
+                          np.array([slip_speed]), np.array([in_contact]))
+        return {"electrodes": out["electrodes"][0], "pdc": int(out["pdc"][0]),
+                "pac": out["pac"][0], "tdc": int(out["tdc"][0]), "tac": int(out["tac"][0])}

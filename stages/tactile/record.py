@@ -1,0 +1,209 @@
+"""The tactile logging stage: simulate every trial of a protocol and write one MCAP per session.
+
+``tactile.record@ch2`` and ``tactile.record@ch3`` are recording stages: they write
+data_raw/tactile/<protocol>/session-NN.mcap only when that folder is empty, and never overwrite
+it (the engine's rule). With ``tactile.record.source = "files"`` nothing is simulated: the stage
+refuses to invent data and says where a lab's own logs go.
+
+Layout of a session file (docs/raw-logs.md): /biotac/left and /biotac/right (mfm_msgs/msg/BioTac,
+100 Hz), /object/wrench (geometry_msgs/msg/WrenchStamped, the Nano17 under the left digit's
+face), /wam/joint_states (sensor_msgs/msg/JointState), /trial/events (mfm_msgs/msg/TrialEvent),
+and a "session" metadata record.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from datetime import datetime
+
+import numpy as np
+
+from pipeline import MFMError, stage
+
+TOPICS = {
+    "/biotac/left": "mfm_msgs/msg/BioTac",
+    "/biotac/right": "mfm_msgs/msg/BioTac",
+    "/object/wrench": "geometry_msgs/msg/WrenchStamped",
+    "/wam/joint_states": "sensor_msgs/msg/JointState",
+    "/trial/events": "mfm_msgs/msg/TrialEvent",
+}
+SENSOR_FRAMES = ("left", "right")
+FT_FRAME = "ft_sensor"
+MODEL_VERSION = "mfm-biotac-1"
+_TESTBEDS: dict = {}
+
+
+def _testbed(cfg_fields: dict):
+    """One testbed per worker process and configuration (built once, restored per trial)."""
+    from stages.tactile.skin import SkinParams
+    from stages.tactile.testbed import Testbed, TestbedConfig
+
+    key = repr(sorted(cfg_fields.items()))
+    if key not in _TESTBEDS:
+        fields = dict(cfg_fields)
+        fields["skin"] = SkinParams(**fields["skin"])
+        _TESTBEDS[key] = Testbed(TestbedConfig(**fields))
+    return _TESTBEDS[key]
+
+
+def record_trial(job: dict) -> dict:
+    """Simulate one trial and encode its messages (runs in a worker process)."""
+    from stages.logs import cdr
+    from stages.sim.wam import JOINT_NAMES
+
+    tb = _testbed(job["cfg"])
+    spec = job["spec"]
+    t_start = time.perf_counter()
+    log = tb.run_trial(spec, job["sensors"], job["ft_bias"])
+    wall = time.perf_counter() - t_start
+    t0 = job["t0_ns"]
+
+    def ns(t: float) -> int:
+        return t0 + int(round(t * 1e9))
+
+    msgs: list[tuple[int, int, str, bytes]] = []  # (time, topic order, topic, data)
+    for k, t in enumerate(log.biotac_t):
+        stamp = ns(t)
+        for i, frame in enumerate(SENSOR_FRAMES):
+            msgs.append((stamp, i, f"/biotac/{frame}", cdr.biotac(
+                stamp, frame, int(log.pdc[i, k]), int(log.tdc[i, k]), int(log.tac[i, k]),
+                log.pac[i, k].tolist(), log.electrodes[i, k].tolist())))
+    for t, w in zip(log.wrench_t, log.wrench, strict=True):
+        stamp = ns(t)
+        msgs.append((stamp, 2, "/object/wrench", cdr.wrench_stamped(stamp, FT_FRAME, w.tolist())))
+    names = [*JOINT_NAMES, "finger_left_slide", "finger_right_slide"]
+    for t, q, qd, tau in zip(log.joint_t, log.joint_q, log.joint_qd, log.joint_tau, strict=True):
+        stamp = ns(t)
+        msgs.append((stamp, 3, "/wam/joint_states", cdr.joint_state(
+            stamp, "wam_base", names, q.tolist(), qd.tolist(), tau.tolist())))
+    for name, t in log.events:
+        stamp = ns(t)
+        msgs.append((stamp, 4, "/trial/events", cdr.trial_event(
+            stamp, FT_FRAME, name, spec.trial_id, spec.session, spec.replicate, spec.angle,
+            spec.speed, spec.distance, spec.grip_level, spec.grip_force)))
+    msgs.sort(key=lambda m: (m[0], m[1]))
+    return {"messages": [(m[2], m[0], m[3]) for m in msgs], "diagnostics": log.diagnostics,
+            "duration": log.duration, "wall": wall, "trial_id": spec.trial_id}
+
+
+def _session_start_ns(start_iso: str, session: int) -> int:
+    start = datetime.fromisoformat(start_iso.replace("Z", "+00:00"))
+    return int(start.timestamp()) * 1_000_000_000 + session * 86_400 * 1_000_000_000
+
+
+@stage("tactile.record", foreach=["ch2", "ch3"], recording=True,
+       params=["tactile.protocol.{item}", "tactile.sim", "tactile.record"],
+       outputs=["tactile/{item}/"])
+def record(ctx) -> None:
+    """Simulate the protocol's trials on the tactile testbed; one MCAP per session."""
+    import pybullet  # noqa: F401 - fail early, before any work, if it is missing
+
+    from stages.logs.mcap_io import RawLogWriter
+    from stages.tactile.biotac import SensorInstance
+    from stages.tactile.protocol import Protocol
+    from stages.tactile.skin import SkinParams
+    from stages.tactile.testbed import TestbedConfig, trial_duration
+
+    P = ctx.item
+    rec = ctx.params.table("tactile.record")
+    if rec["source"] == "files":
+        raise MFMError(
+            f"tactile.record@{P}: source = \"files\" but data_raw/tactile/{P}/ holds no logs; "
+            f"put the session MCAP files there (docs/raw-logs.md) or set "
+            f"tactile.record.source = \"sim\"")
+    if rec["source"] != "sim":
+        raise MFMError(f"tactile.record.source = {rec['source']!r}: expected \"sim\" or \"files\"")
+    protocol = Protocol.from_params(P, ctx.params.table(f"tactile.protocol.{P}"))
+    sim = ctx.params.table("tactile.sim")
+    cfg = TestbedConfig(
+        contact_angle_deg=protocol.contact_angle_deg,
+        physics_hz=int(sim["physics_hz"]),
+        joint_kp=tuple(sim["joint_kp"]), joint_kd=tuple(sim["joint_kd"]),
+        wrench_hz=int(rec["wrench_hz"]), joint_hz=int(rec["joint_hz"]),
+        skin=SkinParams(stiffness=sim["skin_stiffness"], damping=sim["skin_damping"],
+                        mu_static=sim["mu_static"], mu_kinetic=sim["mu_kinetic"]),
+        skin_normal_stiffness=sim["skin_normal_stiffness"],
+    )
+    cfg_fields = dataclasses.asdict(cfg)
+    sensors_rng = ctx.rng(f"{P}-sensors").numpy
+    sensors = (SensorInstance.draw(sensors_rng), SensorInstance.draw(sensors_rng))
+    folder = ctx.out / "tactile" / P
+    folder.mkdir(parents=True)
+    errors, slips, shear, grips, walls = [], [], [], [], []
+    robot_s = 0.0
+    t_all = time.perf_counter()
+    for s in range(protocol.sessions):
+        srng = ctx.rng(f"{P}-session-{s}").numpy
+        session_sensors = tuple(x.for_session(srng) for x in sensors)
+        ft_bias = np.concatenate([srng.normal(0.0, 0.05, 3), srng.normal(0.0, 0.002, 3)])
+        trials = protocol.session_trials(s, srng)
+        t_ns = _session_start_ns(rec["start_time"], s) + 1_000_000_000
+        jobs = []
+        for spec in trials:
+            jobs.append({"cfg": cfg_fields, "spec": spec, "sensors": session_sensors,
+                         "ft_bias": ft_bias, "t0_ns": t_ns})
+            t_ns += int(round((trial_duration(cfg, spec) + rec["reset_s"]) * 1e9))
+        robot_s += (t_ns - jobs[0]["t0_ns"]) / 1e9
+        path = folder / f"session-{s + 1:02d}.mcap"
+        with open(path, "wb") as f:
+            w = RawLogWriter(f, TOPICS)
+            w.metadata("session", {
+                "protocol": P, "session": s + 1, "trials": len(trials),
+                "seed": ctx.seed(f"{P}-session-{s}"), "source": "simulation",
+                "simulator": f"pybullet {_version('pybullet')}", "biotac_model": MODEL_VERSION,
+                "contact_angle_deg": protocol.contact_angle_deg,
+                "ft_sensor": "simulated Nano17 under the left digit's face",
+                "wrench_rate_hz": rec["wrench_hz"], "joint_rate_hz": rec["joint_hz"],
+            })
+            for res in ctx.imap(record_trial, jobs, desc=f"tactile.record@{P} session {s + 1}"):
+                for topic, stamp, data in res["messages"]:
+                    w.write(topic, stamp, data)
+                d = res["diagnostics"]
+                errors.append(d["angle_error"])
+                slips.append(d["slip_fraction"])
+                shear.append(d["shear_change"])
+                grips.append(-d["grip_force_measured"])
+                walls.append(res["wall"])
+            w.finish()
+        ctx.log.info("session %d: %d trials -> %s", s + 1, len(trials), path.name)
+    err_deg = np.degrees(np.array(errors))
+    total_mb = sum(p.stat().st_size for p in folder.glob("*.mcap")) / 1e6
+    n = len(errors)
+    ctx.metrics({
+        "trials": n,
+        "sessions": protocol.sessions,
+        "angle_error_deg_mean": float(err_deg.mean()),
+        "angle_error_deg_std": float(err_deg.std()),
+        "angle_error_deg_abs_p95": float(np.percentile(np.abs(err_deg), 95)),
+        "angle_error_deg_abs_max": float(np.abs(err_deg).max()),
+        "shear_change_n_mean": float(np.mean(shear)),
+        "grip_force_n_min": float(np.min(grips)),
+        "grip_force_n_max": float(np.max(grips)),
+        "slip_fraction_mean": float(np.mean(slips)),
+        "sim_seconds_per_trial": float(np.mean(walls)),
+        "wall_seconds": time.perf_counter() - t_all,
+        "robot_seconds": robot_s,
+        "mb_per_trial": total_mb / n,
+        "megabytes": total_mb,
+        "cartesian_stiffness_eig_n_per_m": _stiffness_eigs(cfg),
+    })
+    if not math.isfinite(float(err_deg.std())):
+        raise MFMError(f"tactile.record@{P}: non-finite diagnostics")
+
+
+def _stiffness_eigs(cfg) -> list[float]:
+    from stages.tactile.testbed import Testbed
+
+    tb = Testbed(cfg)
+    return [round(float(v), 1) for v in np.linalg.eigvalsh(tb.cartesian_stiffness)]
+
+
+def _version(dist: str) -> str:
+    from importlib import metadata
+
+    try:
+        return metadata.version(dist)
+    except metadata.PackageNotFoundError:
+        return "unknown"

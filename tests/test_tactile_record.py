@@ -1,0 +1,152 @@
+"""The tactile raw logs: CDR encoders vs mcap-ros2-support, and a tiny recording end to end."""
+
+import hashlib
+import io
+import math
+import random
+
+import pytest
+from conftest import TINY_CH3, project_workspace
+
+from stages.logs import cdr
+from stages.logs.mcap_io import RawLogWriter
+from stages.logs.schemas import SCHEMAS
+
+mcap_ros2 = pytest.importorskip("mcap_ros2")
+
+
+def _reference_encoder(msgtype):
+    from mcap_ros2._dynamic import serialize_dynamic
+
+    return serialize_dynamic(msgtype, SCHEMAS[msgtype])[msgtype]
+
+
+def test_cdr_encoders_match_mcap_ros2_byte_for_byte():
+    rnd = random.Random(0)
+    for _ in range(50):
+        stamp = rnd.randrange(10**18)
+        sec, nsec = divmod(stamp, 10**9)
+        frame = rnd.choice(["left", "right", "ft_sensor", "", "wam_base_x"])
+        header = {"stamp": {"sec": sec, "nanosec": nsec}, "frame_id": frame}
+        pac = [rnd.randrange(4096) for _ in range(22)]
+        el = [rnd.randrange(4096) for _ in range(19)]
+        pdc, tdc, tac = (rnd.randrange(4096) for _ in range(3))
+        ref = _reference_encoder("mfm_msgs/msg/BioTac")(
+            {"header": header, "pdc": pdc, "tdc": tdc, "tac": tac, "pac": pac, "electrodes": el})
+        assert cdr.biotac(stamp, frame, pdc, tdc, tac, pac, el) == ref
+        w = [rnd.uniform(-20, 20) for _ in range(6)]
+        ref = _reference_encoder("geometry_msgs/msg/WrenchStamped")({
+            "header": header, "wrench": {"force": dict(zip("xyz", w[:3], strict=True)),
+                                         "torque": dict(zip("xyz", w[3:], strict=True))}})
+        assert cdr.wrench_stamped(stamp, frame, w) == ref
+        names = [f"j{i}" * rnd.randrange(1, 4) for i in range(rnd.randrange(0, 9))]
+        vals = [[rnd.uniform(-3, 3) for _ in names] for _ in range(3)]
+        ref = _reference_encoder("sensor_msgs/msg/JointState")({
+            "header": header, "name": names, "position": vals[0], "velocity": vals[1],
+            "effort": vals[2]})
+        assert cdr.joint_state(stamp, frame, names, *vals) == ref
+        ev = {"header": header, "event": rnd.choice(["grasp", "perturbation_end"]),
+              "trial_id": rnd.randrange(2**32), "session": rnd.randrange(2**16),
+              "replicate": rnd.randrange(2**16), "commanded_angle": rnd.uniform(0, 6.3),
+              "speed": rnd.uniform(0, 0.1), "distance": 0.02, "grip_level": "low",
+              "grip_force": 4.0}
+        ref = _reference_encoder("mfm_msgs/msg/TrialEvent")(ev)
+        assert cdr.trial_event(stamp, frame, ev["event"], ev["trial_id"], ev["session"],
+                               ev["replicate"], ev["commanded_angle"], ev["speed"],
+                               ev["distance"], ev["grip_level"], ev["grip_force"]) == ref
+
+
+def test_writer_output_reads_back_with_crc_validation():
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    buf = io.BytesIO()
+    w = RawLogWriter(buf, {"/w": "geometry_msgs/msg/WrenchStamped"})
+    w.metadata("session", {"protocol": "x", "n": 3})
+    for k in range(100):
+        w.write("/w", k * 1000, cdr.wrench_stamped(k * 1000, "ft", [k, 0, 0, 0, 0, 0]))
+    w.finish()
+    buf.seek(0)
+    reader = make_reader(buf, decoder_factories=[DecoderFactory()], validate_crcs=True)
+    xs = [m.wrench.force.x for _, _, _, m in reader.iter_decoded_messages()]
+    assert xs == list(range(100))
+    assert reader.get_header().profile == "ros2"
+    meta = {m.name: m.metadata for m in reader.iter_metadata()}
+    assert meta == {"session": {"n": "3", "protocol": "x"}}
+
+
+@pytest.fixture
+def tiny(tiny_ch3):
+    return tiny_ch3
+
+
+def _decode(path):
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    with open(path, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()], validate_crcs=True)
+        meta = {m.name: m.metadata for m in reader.iter_metadata()}
+        msgs = [(ch.topic, msg.log_time, ros) for _, ch, msg, ros in
+                reader.iter_decoded_messages(log_time_order=False)]
+        schemas = {ch.topic: sc.name for sc, ch, _ in reader.iter_messages()}
+    return meta, msgs, schemas
+
+
+def test_sessions_hold_the_declared_topics_rates_and_trials(tiny):
+    from stages.tactile.record import TOPICS
+
+    folder = tiny.root / "data_raw" / "tactile" / "ch3"
+    files = sorted(p.name for p in folder.iterdir())
+    assert files == ["session-01.mcap", "session-02.mcap"]
+    for s, name in enumerate(files, 1):
+        meta, msgs, schemas = _decode(folder / name)
+        assert schemas == TOPICS
+        assert meta["session"]["protocol"] == "ch3" and meta["session"]["session"] == str(s)
+        events = [m for t, _, m in msgs if t == "/trial/events"]
+        trials = sorted({e.trial_id for e in events})
+        assert trials == [0, 1, 2] and len(events) == 6 * 3
+        assert sorted({round(math.degrees(e.commanded_angle)) for e in events}) == [0, 120, 240]
+        for tid in trials:
+            ev = {e.event: e.header.stamp.sec + e.header.stamp.nanosec * 1e-9
+                  for e in events if e.trial_id == tid}
+            assert ev["perturbation_start"] - ev["baseline_start"] >= 3.0
+            t0, t1 = ev["grasp"], ev["release"]
+
+            def count(topic, t0=t0, t1=t1, msgs=msgs):
+                return sum(1 for t, lt, _ in msgs if t == topic and t0 * 1e9 <= lt < t1 * 1e9)
+
+            assert count("/biotac/left") == pytest.approx((t1 - t0) * 100, abs=2)
+            assert count("/biotac/right") == count("/biotac/left")
+            assert count("/object/wrench") == pytest.approx((t1 - t0) * 500, abs=2)
+            assert count("/wam/joint_states") == pytest.approx((t1 - t0) * 100, abs=2)
+        times = [lt for _, lt, _ in msgs]
+        assert times == sorted(times)
+        b = next(m for t, _, m in msgs if t == "/biotac/left")
+        assert len(b.electrodes) == 19 and len(b.pac) == 22 and b.header.frame_id == "left"
+
+
+def test_same_seed_gives_byte_identical_files(tiny, tmp_path):
+    again = project_workspace(tmp_path / "again")
+    again.mfm("run", "tactile.record@ch3", "--profile", "paper", "--workers", "1", *TINY_CH3,
+              timeout=600)
+    for name in ("session-01.mcap", "session-02.mcap"):
+        a = (tiny.root / "data_raw/tactile/ch3" / name).read_bytes()
+        b = (again.root / "data_raw/tactile/ch3" / name).read_bytes()
+        assert hashlib.sha256(a).hexdigest() == hashlib.sha256(b).hexdigest()
+
+
+def test_recording_reports_the_compliance_spread(tiny):
+    m = tiny.lock()["stages"]["tactile.record@ch3"]["metrics"]
+    assert m["trials"] == 6
+    assert 0 < m["angle_error_deg_std"] < 30 and m["angle_error_deg_abs_max"] < 40
+    assert 5.0 * 0.95 <= m["grip_force_n_min"] <= m["grip_force_n_max"] <= 10.0 * 1.05
+
+
+def test_files_source_refuses_to_invent_data(tmp_path):
+    ws = project_workspace(tmp_path / "files")
+    r = ws.mfm("run", "tactile.record@ch2", "--set", 'tactile.record.source="files"',
+               check=False)
+    assert r.returncode == 1
+    log = (ws.root / "artifacts" / "logs" / "tactile.record@ch2.log").read_text()
+    assert 'source = "files" but data_raw/tactile/ch2/ holds no logs' in log

@@ -1,0 +1,76 @@
+"""The tactile testbed: commanded vs actual direction, grip force, bounded and repeatable."""
+
+import math
+
+import numpy as np
+import pytest
+
+pytest.importorskip("pybullet")
+
+from stages.tactile.biotac import SensorInstance  # noqa: E402
+from stages.tactile.testbed import Testbed, TestbedConfig, TrialSpec, timeline  # noqa: E402
+
+SPREAD_DEG = 30.0  # what the recording stage reports is far inside this (see its metrics)
+
+
+@pytest.fixture(scope="module")
+def bench():
+    tb = Testbed(TestbedConfig(contact_angle_deg=30.0))
+    rng = np.random.default_rng(0)
+    sensors = (SensorInstance.draw(rng), SensorInstance.draw(rng))
+    trials = {}
+    for k, deg in enumerate(range(0, 360, 10)):
+        spec = TrialSpec(trial_id=k, session=0, replicate=0, angle=math.radians(deg),
+                         speed=0.04, distance=0.02, grip_force=5.0 + (k % 6), grip_level="range",
+                         seed=1000 + k)
+        trials[deg] = (spec, tb.run_trial(spec, sensors, np.zeros(6)))
+    return tb, sensors, trials
+
+
+def test_measured_shear_follows_the_commanded_direction(bench):
+    _, _, trials = bench
+    errors = np.degrees([log.diagnostics["angle_error"] for _, log in trials.values()])
+    assert np.abs(errors).max() < SPREAD_DEG
+    # the arm's compliance makes the actual direction differ from the commanded one ...
+    assert errors.std() > 2.0
+    # ... by a posture-dependent, not random, amount: neighbouring angles err alike
+    assert np.corrcoef(errors, np.roll(errors, 1))[0, 1] > 0.5
+
+
+def test_compliance_comes_from_an_anisotropic_arm(bench):
+    tb, _, _ = bench
+    eig = np.linalg.eigvalsh(tb.cartesian_stiffness)
+    assert eig.min() > 0 and eig.max() / eig.min() > 2
+
+
+def test_grip_force_is_held_and_nothing_explodes(bench):
+    tb, _, trials = bench
+    for spec, log in trials.values():
+        assert np.isfinite(log.wrench).all() and np.isfinite(log.joint_q).all()
+        assert log.diagnostics["max_force"] < 50.0
+        # the F/T sensor's normal axis carries the commanded grip during the baseline
+        assert log.diagnostics["grip_force_measured"] == pytest.approx(-spec.grip_force, rel=0.05)
+        # the skin slides: the shear sits between the kinetic and the static friction limit
+        mu_k, mu_s = tb.cfg.skin.mu_kinetic, tb.cfg.skin.mu_static
+        assert 0.9 * mu_k * spec.grip_force < log.diagnostics["shear_change"]
+        assert log.diagnostics["shear_change"] < mu_s * spec.grip_force + 1.0
+
+
+def test_phases_and_rates(bench):
+    tb, _, trials = bench
+    spec, log = trials[0]
+    ev = dict(timeline(tb.cfg, spec))
+    assert ev["perturbation_start"] - ev["baseline_start"] >= 3.0
+    assert len(log.biotac_t) == pytest.approx(log.duration * 100, abs=1)
+    assert len(log.wrench_t) == pytest.approx(log.duration * tb.cfg.wrench_hz, abs=1)
+    base = (log.biotac_t > ev["baseline_start"] + 0.3) & (log.biotac_t < ev["baseline_end"])
+    e = log.electrodes[0][base].astype(float)
+    assert e.std(axis=0).max() < 15  # a stable baseline: noise only
+
+
+def test_same_seed_same_trial(bench):
+    tb, sensors, trials = bench
+    spec, log = trials[120]
+    again = tb.run_trial(spec, sensors, np.zeros(6))
+    np.testing.assert_array_equal(again.wrench, log.wrench)
+    np.testing.assert_array_equal(again.electrodes, log.electrodes)
