@@ -4,3 +4,11 @@ The engine imports the module named by ``[mfm] registry`` in params.toml (this o
 domain's stage declarations live in their own module, imported below, so editing one domain's
 code never changes another domain's code hash.
 """
+
+import stages.tactile.record  # noqa: F401
+import stages.tactile.steps.baseline  # noqa: F401
+import stages.tactile.steps.hmm_features  # noqa: F401
+import stages.tactile.steps.images  # noqa: F401
+import stages.tactile.steps.labels  # noqa: F401
+import stages.tactile.steps.trials  # noqa: F401
+import stages.tactile.steps.undersample  # noqa: F401

@@ -1,0 +1,270 @@
+"""Reading raw MCAP logs fast and suspiciously.
+
+A linear scan of the file's top-level records (so a truncated file still yields every complete
+chunk before the cut), each chunk's CRC checked, its messages grouped per topic, and the
+fixed-layout CDR payloads decoded in bulk with numpy (one reshape per topic instead of a Python
+call per field). Topics whose payloads vary in length, or whose schema has no fast layout, fall
+back to mcap-ros2-support's generic decoder, which is also the reference the fast path is tested
+against.
+
+Problems never pass silently: each is a :class:`LogError` naming the file, the topic, the time
+and what was expected. Problems confined to a time span (a corrupt chunk) are returned as
+``damaged`` spans so that a caller can drop only the trials they touch.
+"""
+
+from __future__ import annotations
+
+import struct
+import zlib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+MAGIC = b"\x89MCAP0\r\n"
+OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK, OP_METADATA, OP_DATA_END, OP_FOOTER = (
+    0x03, 0x04, 0x05, 0x06, 0x0C, 0x0F, 0x02)
+
+
+class LogError(Exception):
+    """A problem in a raw log; the message says where and what was expected."""
+
+    def __init__(self, file: str | Path, what: str, *, topic: str | None = None,
+                 trial: int | None = None, time_ns: int | None = None):
+        self.file, self.topic, self.trial, self.time_ns, self.what = (
+            str(file), topic, trial, time_ns, what)
+        where = [f"{self.file}"]
+        if topic:
+            where.append(f"topic {topic}")
+        if trial is not None:
+            where.append(f"trial {trial}")
+        if time_ns is not None:
+            where.append(f"t={time_ns / 1e9:.3f} s")
+        super().__init__(", ".join(where) + f": {what}")
+
+
+@dataclass
+class TopicData:
+    topic: str
+    schema: str
+    log_time: np.ndarray            # (n,) int64 ns
+    payloads: list[bytes]           # raw CDR, in file order
+
+
+@dataclass
+class McapScan:
+    path: Path
+    topics: dict[str, TopicData]
+    metadata: dict[str, dict[str, str]]
+    schemas: dict[str, str]         # schema name -> ros2msg text
+    truncated_at_ns: int | None = None      # log time of the last message before a cut
+    damaged: list[tuple[int, int, str]] = field(default_factory=list)  # (start, end, why)
+    all_topics: dict[str, str] = field(default_factory=dict)  # every channel: topic -> schema
+
+
+def _string(buf: memoryview, off: int) -> tuple[str, int]:
+    (n,) = struct.unpack_from("<I", buf, off)
+    return bytes(buf[off + 4: off + 4 + n]).decode(), off + 4 + n
+
+
+def _map(buf: memoryview, off: int) -> tuple[dict[str, str], int]:
+    (n,) = struct.unpack_from("<I", buf, off)
+    end = off + 4 + n
+    off += 4
+    out = {}
+    while off < end:
+        k, off = _string(buf, off)
+        v, off = _string(buf, off)
+        out[k] = v
+    return out, end
+
+
+def scan_mcap(path: str | Path, topics: set[str] | None = None) -> McapScan:
+    """Read every message of ``topics`` (all when None) with CRC checks, tolerating a cut."""
+    import zstandard
+
+    path = Path(path)
+    data = memoryview(path.read_bytes())
+    if bytes(data[:8]) != MAGIC:
+        raise LogError(path, "not an MCAP file (bad magic bytes)")
+    schemas_by_id: dict[int, tuple[str, str]] = {}
+    channels: dict[int, tuple[str, int]] = {}
+    per_topic: dict[str, tuple[list[int], list[bytes]]] = {}
+    metadata: dict[str, dict[str, str]] = {}
+    damaged: list[tuple[int, int, str]] = []
+    truncated_at: int | None = None
+    last_time: int | None = None
+    dctx = zstandard.ZstdDecompressor()
+    off, end = 8, len(data)
+    unpack = struct.unpack_from
+
+    msg_head = struct.Struct("<BQHIQ").unpack_from  # opcode, length, channel, sequence, time
+    per_cid: dict[int, tuple[list[int], list[bytes]] | None] = {}
+
+    def messages(buf: memoryview, start: int, stop: int) -> None:
+        """The hot loop: one unpack per record, messages filed by channel id."""
+        nonlocal last_time
+        o = start
+        last = last_time
+        while o + 23 <= stop:
+            op, ln, cid, _seq, log_time = msg_head(buf, o)
+            body = o + 9
+            if op == OP_MESSAGE:
+                slot = per_cid.get(cid, False)
+                if slot is False:
+                    ch = channels.get(cid)
+                    if ch is None:
+                        raise LogError(path, f"message on channel {cid} that was never "
+                                             f"declared", time_ns=log_time)
+                    slot = per_topic.setdefault(ch[0], ([], [])) if (
+                        topics is None or ch[0] in topics) else None
+                    per_cid[cid] = slot
+                if slot is not None:
+                    slot[0].append(log_time)
+                    slot[1].append(bytes(buf[body + 22: body + ln]))
+                last = log_time
+            elif op == OP_SCHEMA or op == OP_CHANNEL:
+                record(op, buf, body)
+            o = body + ln
+        while o < stop:  # a short trailing record (never a message)
+            op, ln = unpack("<BQ", buf, o)
+            if op == OP_SCHEMA or op == OP_CHANNEL:
+                record(op, buf, o + 9)
+            o += 9 + ln
+        last_time = last
+
+    def record(op: int, buf: memoryview, body: int) -> None:
+        if op == OP_SCHEMA:
+            (sid,) = unpack("<H", buf, body)
+            name, o = _string(buf, body + 2)
+            _enc, o = _string(buf, o)
+            (n,) = unpack("<I", buf, o)
+            schemas_by_id[sid] = (name, bytes(buf[o + 4: o + 4 + n]).decode())
+        elif op == OP_CHANNEL:
+            cid, sid = unpack("<HH", buf, body)
+            topic, _o = _string(buf, body + 4)
+            channels[cid] = (topic, sid)
+
+    while off < end:
+        if off + 9 > end:
+            truncated_at = last_time if last_time is not None else 0
+            break
+        op, ln = unpack("<BQ", data, off)
+        body = off + 9
+        if body + ln > end:
+            truncated_at = last_time if last_time is not None else 0
+            break
+        if op == OP_CHUNK:
+            t0, t1, usize, ucrc = unpack("<QQQI", data, body)
+            comp, o = _string(data, body + 28)
+            (clen,) = unpack("<Q", data, o)
+            raw = data[o + 8: o + 8 + clen]
+            try:
+                if comp == "zstd":
+                    chunk = dctx.decompress(raw, max_output_size=usize)
+                elif comp == "":
+                    chunk = bytes(raw)
+                else:
+                    raise LogError(path, f"chunk compression {comp!r} is not supported "
+                                         f"(expected zstd or none)", time_ns=t0)
+                if ucrc and zlib.crc32(chunk) != ucrc:
+                    raise ValueError("CRC mismatch")
+            except (zstandard.ZstdError, ValueError) as e:
+                damaged.append((t0, t1, f"corrupt chunk ({e})"))
+            else:
+                messages(memoryview(chunk), 0, len(chunk))
+        elif op == OP_MESSAGE:  # an unchunked file
+            messages(data, off, body + ln)
+        elif op in (OP_SCHEMA, OP_CHANNEL):
+            record(op, data, body)
+        elif op == OP_METADATA:
+            name, o = _string(data, body)
+            meta, _o = _map(data, o)
+            metadata[name] = meta
+        elif op == OP_FOOTER:
+            break
+        off = body + ln  # past DataEnd come the summary's schemas and channels: read them too
+    by_topic: dict[str, TopicData] = {}
+    schema_texts = {name: text for name, text in schemas_by_id.values()}
+    all_topics = {}
+    for topic, sid in channels.values():
+        name = schemas_by_id.get(sid, ("", ""))[0]
+        all_topics[topic] = name
+        if topics is not None and topic not in topics:
+            continue
+        times, payloads = per_topic.get(topic, ([], []))
+        by_topic[topic] = TopicData(topic, name, np.array(times, dtype=np.int64), payloads)
+    return McapScan(path, by_topic, metadata, schema_texts, truncated_at, damaged, all_topics)
+
+
+# -- fast fixed-layout decoders ----------------------------------------------------------------
+
+
+def _fixed(payloads: list[bytes]) -> np.ndarray | None:
+    """(n, L) uint8 view of equal-length payloads, or None if their lengths differ."""
+    if not payloads:
+        return np.zeros((0, 0), np.uint8)
+    n0 = len(payloads[0])
+    if any(len(p) != n0 for p in payloads):
+        return None
+    return np.frombuffer(b"".join(payloads), dtype=np.uint8).reshape(len(payloads), n0)
+
+
+def _header_end(row: bytes) -> int:
+    """Offset (in the payload, encapsulation included) just after a std_msgs/Header."""
+    (n,) = struct.unpack_from("<I", row, 12)
+    return 16 + n
+
+
+def _aligned(off: int, n: int) -> int:
+    return off + ((-(off - 4)) % n)
+
+
+def _field(block: np.ndarray, off: int, dtype: str, count: int) -> np.ndarray:
+    size = np.dtype(dtype).itemsize
+    raw = np.ascontiguousarray(block[:, off: off + size * count])
+    return raw.view(dtype).reshape(len(block), count)
+
+
+def _stamps(block: np.ndarray) -> np.ndarray:
+    sec = _field(block, 4, "<i4", 1)[:, 0].astype(np.int64)
+    nsec = _field(block, 8, "<u4", 1)[:, 0].astype(np.int64)
+    return sec * 1_000_000_000 + nsec
+
+
+def decode_biotac(payloads: list[bytes]) -> dict[str, np.ndarray] | None:
+    """mfm_msgs/msg/BioTac in bulk: stamp, pdc, tdc, tac, pac (n, 22), electrodes (n, 19)."""
+    block = _fixed(payloads)
+    if block is None:
+        return None
+    if len(block) == 0:
+        return {"stamp": np.zeros(0, np.int64), "pdc": np.zeros(0, np.int16),
+                "tdc": np.zeros(0, np.int16), "tac": np.zeros(0, np.int16),
+                "pac": np.zeros((0, 22), np.int16), "electrodes": np.zeros((0, 19), np.int16)}
+    off = _aligned(_header_end(payloads[0]), 2)
+    scalars = _field(block, off, "<i2", 3)
+    return {"stamp": _stamps(block), "pdc": scalars[:, 0].copy(), "tdc": scalars[:, 1].copy(),
+            "tac": scalars[:, 2].copy(), "pac": _field(block, off + 6, "<i2", 22),
+            "electrodes": _field(block, off + 50, "<i2", 19)}
+
+
+def decode_wrench(payloads: list[bytes]) -> dict[str, np.ndarray] | None:
+    """geometry_msgs/msg/WrenchStamped in bulk: stamp, wrench (n, 6) [fx fy fz tx ty tz]."""
+    block = _fixed(payloads)
+    if block is None:
+        return None
+    if len(block) == 0:
+        return {"stamp": np.zeros(0, np.int64), "wrench": np.zeros((0, 6))}
+    off = _aligned(_header_end(payloads[0]), 8)
+    return {"stamp": _stamps(block), "wrench": _field(block, off, "<f8", 6)}
+
+
+FAST = {"mfm_msgs/msg/BioTac": decode_biotac, "geometry_msgs/msg/WrenchStamped": decode_wrench}
+
+
+def decode_generic(schema_name: str, schema_text: str, payloads: list[bytes]) -> list[object]:
+    """mcap-ros2-support's decoder, message by message (the reference and the fallback)."""
+    from mcap_ros2._dynamic import generate_dynamic
+
+    decoder = generate_dynamic(schema_name, schema_text)[schema_name]
+    return [decoder(p) for p in payloads]

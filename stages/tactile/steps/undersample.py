@@ -1,0 +1,47 @@
+"""``tactile.undersample@ch3``: equalise the measured angles over the contact plane, 5 folds.
+
+Arm compliance bends the actual directions away from the commanded 10-degree grid (3.3.1), so
+the trials are undersampled until every angle bin holds the same count (as many as the emptiest
+bin, at most target_trials / n_bins), seeded, and dealt into folds stratified by bin: each test
+fold is 20 % of the trials with the same angle distribution. Output selection.parquet (the
+selected trials with their bin and fold); the histograms before and after are in the metrics.
+"""
+
+from __future__ import annotations
+
+from pipeline import MFMError, stage
+
+
+@stage("tactile.undersample", foreach=["ch3"], inputs=["tactile.labels@{item}"],
+       params=["tactile.undersample"], outputs=["selection.parquet"])
+def undersample(ctx) -> None:
+    """Undersample to a uniform angle distribution and assign stratified folds."""
+    import numpy as np
+
+    from stages.tactile.prep import angle_bins, stratified_folds
+    from stages.tactile.prep import undersample as pick
+    from stages.tactile.steps.io import read_table, take, write_table
+
+    u = ctx.params.table("tactile.undersample")
+    lab = read_table(ctx.input(f"tactile.labels@{ctx.item}", "labels.parquet"))
+    n_bins = int(u["n_bins"])
+    bins = angle_bins(lab["label_angle"], n_bins)
+    rng = ctx.rng("undersample").numpy
+    idx = pick(bins, n_bins, int(u["target_trials"]), rng)
+    if len(idx) == 0:
+        empty = [b for b in range(n_bins) if not (bins == b).any()]
+        raise MFMError(f"tactile.undersample@{ctx.item}: bins {empty[:8]} of {n_bins} hold no "
+                       f"trial, so a uniform subset is empty; use fewer bins "
+                       f"(tactile.undersample.n_bins) or record more trials")
+    folds = stratified_folds(bins[idx], int(u["n_folds"]), ctx.rng("folds").numpy)
+    sel = take(lab, idx)
+    sel["bin"] = bins[idx]
+    sel["fold"] = folds
+    sel["label_row"] = idx
+    write_table(ctx.out / "selection.parquet", sel)
+    before = np.bincount(bins, minlength=n_bins)
+    after = np.bincount(bins[idx], minlength=n_bins)
+    ctx.metrics({"trials_before": int(len(bins)), "trials_after": int(len(idx)),
+                 "per_bin": int(after[0]), "n_bins": n_bins,
+                 "hist_before": before.tolist(), "hist_after": after.tolist(),
+                 "fold_sizes": np.bincount(folds, minlength=int(u["n_folds"])).tolist()})
