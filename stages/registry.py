@@ -7,6 +7,7 @@ code never changes another domain's code hash.
 
 import stages.tactile.record  # noqa: F401
 import stages.tactile.steps.baseline  # noqa: F401
+import stages.tactile.steps.hmm  # noqa: F401
 import stages.tactile.steps.hmm_features  # noqa: F401
 import stages.tactile.steps.images  # noqa: F401
 import stages.tactile.steps.labels  # noqa: F401

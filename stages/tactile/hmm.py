@@ -1,0 +1,344 @@
+"""Gaussian-emission hidden Markov models, trained with Baum-Welch (Appendix A), in numpy.
+
+Read top to bottom: log-densities of the emissions (A.1), the forward and backward recursions
+in log space batched over all sequences at once (A.5-A.9), the posteriors gamma and xi
+(A.10-A.13), the M-step (A.14-A.17), the EM loop, and a streaming scorer for real time.
+
+Two guards the dissertation's data need (../shared/facts/models.md): features are standardised
+(the log-likelihoods are still reported in the original units: the Jacobian of the scaling is
+added back), and every covariance gets a floor ``cov_floor * I`` (in standardised units), since
+plain EM drives full covariances singular on correlated 40-dim tactile data. Exact zeros in the
+start and transition probabilities stay exactly -inf in log space.
+
+The API follows hmmlearn: ``fit(sequences)``, ``score(sequence)``, ``score_samples(sequence)``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+
+LOG_2PI = math.log(2.0 * math.pi)
+
+
+def logsumexp(a: np.ndarray, axis: int) -> np.ndarray:
+    """log(sum(exp(a))) along ``axis``; all -inf stays -inf (no NaN, no warning)."""
+    m = np.max(a, axis=axis, keepdims=True)
+    m_safe = np.where(np.isfinite(m), m, 0.0)
+    with np.errstate(divide="ignore"):
+        out = np.log(np.sum(np.exp(a - m_safe), axis=axis, keepdims=True)) + m_safe
+    return np.squeeze(out, axis=axis)
+
+
+def _log(p: np.ndarray) -> np.ndarray:
+    with np.errstate(divide="ignore"):
+        return np.log(p)
+
+
+def _as_batch(sequences: np.ndarray | Sequence[np.ndarray], n_features: int | None = None
+              ) -> list[np.ndarray]:
+    """Sequences as a list of (T_i, D) float arrays, checked for NaN and shape."""
+    if isinstance(sequences, np.ndarray) and sequences.ndim == 2:
+        sequences = [sequences]
+    out = []
+    for i, s in enumerate(sequences):
+        s = np.asarray(s, dtype=np.float64)
+        if s.ndim != 2 or (n_features is not None and s.shape[1] != n_features):
+            raise ValueError(f"sequence {i}: expected shape (T, {n_features or 'D'}), "
+                             f"got {s.shape}")
+        bad = np.argwhere(~np.isfinite(s))
+        if len(bad):
+            t, d = bad[0]
+            raise ValueError(f"sequence {i} contains NaN or infinity at step {t}, feature {d}")
+        out.append(s)
+    if not out:
+        raise ValueError("no sequences given")
+    return out
+
+
+class GaussianHMM:
+    """An HMM with K hidden states and Gaussian emissions (full or diagonal covariance)."""
+
+    def __init__(self, n_states: int, covariance: str = "full", n_iter: int = 50,
+                 tol: float = 1e-4, cov_floor: float = 1e-3, standardize: bool = True,
+                 seed: int = 0):
+        if covariance not in ("full", "diag"):
+            raise ValueError(f"covariance {covariance!r}: expected 'full' or 'diag'")
+        self.n_states, self.covariance = n_states, covariance
+        self.n_iter, self.tol, self.cov_floor = n_iter, tol, cov_floor
+        self.standardize, self.seed = standardize, seed
+        self.offset: np.ndarray | None = None  # feature scaling: z = (x - offset) / scale
+        self.scale: np.ndarray | None = None
+        self.startprob: np.ndarray | None = None
+        self.transmat: np.ndarray | None = None
+        self.means: np.ndarray | None = None
+        self.covars: np.ndarray | None = None   # (K, D, D) or (K, D), standardised units
+        self.history: list[float] = []          # mean log-likelihood per frame, per iteration
+
+    # -- emissions (A.1) --------------------------------------------------------------------
+    def _transform(self, x: np.ndarray) -> np.ndarray:
+        return (x - self.offset) / self.scale
+
+    def _log_jacobian(self) -> float:
+        return -float(np.log(self.scale).sum())
+
+    def log_emissions(self, z: np.ndarray) -> np.ndarray:
+        """log N(z_t | mu_k, Sigma_k) for standardised frames z (..., D) -> (..., K)."""
+        flat = z.reshape(-1, z.shape[-1])
+        d = flat.shape[1]
+        out = np.empty((len(flat), self.n_states))
+        for k in range(self.n_states):
+            diff = flat - self.means[k]
+            if self.covariance == "full":
+                chol = np.linalg.cholesky(self.covars[k])
+                sol = np.linalg.solve(chol, diff.T)  # triangular system, small D
+                maha = (sol * sol).sum(axis=0)
+                logdet = 2.0 * np.log(np.diag(chol)).sum()
+            else:
+                maha = (diff * diff / self.covars[k]).sum(axis=1)
+                logdet = np.log(self.covars[k]).sum()
+            out[:, k] = -0.5 * (d * LOG_2PI + logdet + maha)
+        return out.reshape(*z.shape[:-1], self.n_states)
+
+    # -- forward-backward (A.5-A.9), batched over N sequences of length T --------------------
+    def _forward(self, logb: np.ndarray) -> np.ndarray:
+        """log alpha (N, T, K) from log emissions (N, T, K)."""
+        log_a = _log(self.transmat)
+        alpha = np.empty_like(logb)
+        alpha[:, 0] = _log(self.startprob) + logb[:, 0]
+        for t in range(1, logb.shape[1]):
+            alpha[:, t] = logsumexp(alpha[:, t - 1, :, None] + log_a[None], axis=1) + logb[:, t]
+        return alpha
+
+    def _backward(self, logb: np.ndarray) -> np.ndarray:
+        log_a = _log(self.transmat)
+        beta = np.zeros_like(logb)
+        for t in range(logb.shape[1] - 2, -1, -1):
+            beta[:, t] = logsumexp(log_a[None] + (logb[:, t + 1] + beta[:, t + 1])[:, None, :],
+                                   axis=2)
+        return beta
+
+    # -- the EM step (A.10-A.17) --------------------------------------------------------------
+    def _estep(self, batches: list[np.ndarray]) -> tuple[dict, float]:
+        """Sufficient statistics over all sequences, and the total log-likelihood."""
+        k, d = self.n_states, batches[0].shape[-1]
+        st = {"start": np.zeros(k), "trans": np.zeros((k, k)), "post": np.zeros(k),
+              "obs": np.zeros((k, d)),
+              "obs2": np.zeros((k, d, d)) if self.covariance == "full" else np.zeros((k, d))}
+        total = 0.0
+        log_a = _log(self.transmat)
+        for z in batches:  # (N, T, D), equal lengths
+            logb = self.log_emissions(z)
+            alpha, beta = self._forward(logb), self._backward(logb)
+            loglik = logsumexp(alpha[:, -1], axis=1)                     # (A.7)
+            total += float(loglik.sum())
+            gamma = np.exp(alpha + beta - loglik[:, None, None])        # (A.11)
+            if z.shape[1] > 1:
+                xi = (alpha[:, :-1, :, None] + log_a[None, None]          # (A.13)
+                      + (logb[:, 1:] + beta[:, 1:])[:, :, None, :]
+                      - loglik[:, None, None, None])
+                st["trans"] += np.exp(xi).sum(axis=(0, 1))
+            st["start"] += gamma[:, 0].sum(axis=0)
+            g = gamma.reshape(-1, k)
+            x = z.reshape(-1, d)
+            st["post"] += g.sum(axis=0)
+            st["obs"] += g.T @ x
+            if self.covariance == "full":
+                for s in range(k):  # one BLAS product per state
+                    st["obs2"][s] += (x * g[:, s:s + 1]).T @ x
+            else:
+                st["obs2"] += g.T @ (x * x)
+        return st, total
+
+    def _mstep(self, st: dict) -> None:
+        self.startprob = st["start"] / st["start"].sum()                                # (A.14)
+        trans = np.where(self.transmat == 0.0, 0.0, st["trans"])                         # (A.15)
+        rows = trans.sum(axis=1, keepdims=True)
+        self.transmat = np.where(rows > 0, trans / np.where(rows > 0, rows, 1.0), self.transmat)
+        post = np.maximum(st["post"], 1e-300)[:, None]
+        self.means = st["obs"] / post                                                    # (A.16)
+        d = self.means.shape[1]
+        if self.covariance == "full":                                                    # (A.17)
+            cov = st["obs2"] / post[:, :, None] - np.einsum("ki,kj->kij", self.means, self.means)
+            cov = 0.5 * (cov + cov.transpose(0, 2, 1)) + self.cov_floor * np.eye(d)[None]
+        else:
+            cov = st["obs2"] / post - self.means**2 + self.cov_floor
+        self.covars = cov
+
+    # -- initialisation (Appendix A) and the EM loop --------------------------------------------
+    def _initialise(self, frames: np.ndarray, rng: np.random.Generator) -> None:
+        """Random pi and A; emissions from a random assignment of the training frames to
+        states (each state's mean and covariance of its random share)."""
+        k, d = self.n_states, frames.shape[1]
+        self.startprob = rng.dirichlet(np.ones(k))
+        self.transmat = rng.dirichlet(np.ones(k), size=k)
+        assign = rng.integers(0, k, len(frames))
+        self.means = np.zeros((k, d))
+        full = self.covariance == "full"
+        self.covars = np.zeros((k, d, d)) if full else np.zeros((k, d))
+        for s in range(k):
+            part = frames[assign == s]
+            if len(part) < 2:
+                part = frames
+            self.means[s] = part.mean(axis=0)
+            c = np.cov(part, rowvar=False, bias=True).reshape(d, d)
+            self.covars[s] = c + self.cov_floor * np.eye(d) if full else (
+                np.diag(c) + self.cov_floor)
+
+    def fit(self, sequences: np.ndarray | Sequence[np.ndarray], initialise: bool = True
+            ) -> GaussianHMM:
+        """Baum-Welch on the sequences until the mean log-likelihood per frame improves by less
+        than ``tol`` or ``n_iter`` iterations. ``initialise=False`` keeps the current
+        parameters (and scaling) as the starting point."""
+        seqs = _as_batch(sequences, None if self.means is None else self.means.shape[1])
+        frames = np.concatenate(seqs)
+        if initialise or self.offset is None:
+            if self.standardize:
+                self.offset = frames.mean(axis=0)
+                std = frames.std(axis=0)
+                self.scale = np.where(std > 1e-12 * max(1.0, float(np.abs(frames).max())),
+                                      std, 1.0)  # a constant feature keeps its units
+            else:
+                self.offset = np.zeros(frames.shape[1])
+                self.scale = np.ones(frames.shape[1])
+        batches = _group(seqs, self._transform)
+        if initialise:
+            self._initialise(self._transform(frames), np.random.default_rng(self.seed))
+        self.history = []
+        n = len(frames)
+        for _ in range(self.n_iter):
+            st, total = self._estep(batches)
+            self.history.append(total / n + self._log_jacobian())
+            self._mstep(st)
+            if len(self.history) > 1 and abs(self.history[-1] - self.history[-2]) < self.tol:
+                break
+        return self
+
+    # -- scoring ------------------------------------------------------------------------------
+    def score(self, sequences: np.ndarray | Sequence[np.ndarray]) -> float:
+        """Total log-likelihood log p(x_1:T) of the sequence(s), in the data's units (A.4)."""
+        return float(self.score_each(sequences).sum())
+
+    def score_each(self, sequences: np.ndarray | Sequence[np.ndarray]) -> np.ndarray:
+        """Log-likelihood of each sequence."""
+        seqs = _as_batch(sequences, self.means.shape[1])
+        out = np.empty(len(seqs))
+        for idx, z in _group_indexed(seqs, self._transform):
+            alpha = self._forward(self.log_emissions(z))
+            out[idx] = logsumexp(alpha[:, -1], axis=1) + z.shape[1] * self._log_jacobian()
+        return out
+
+    def score_samples(self, sequence: np.ndarray) -> tuple[float, np.ndarray]:
+        """(log-likelihood, posteriors gamma (T, K)) of one sequence, as hmmlearn returns."""
+        z = self._transform(_as_batch(sequence, self.means.shape[1])[0])[None]
+        logb = self.log_emissions(z)
+        alpha, beta = self._forward(logb), self._backward(logb)
+        ll = logsumexp(alpha[:, -1], axis=1)
+        post = np.exp(alpha + beta - ll[:, None, None])[0]
+        return float(ll[0] + z.shape[1] * self._log_jacobian()), post
+
+    def window_scores(self, sequences: np.ndarray, window: int) -> np.ndarray:
+        """For (N, T, D) sequences: the log-likelihood at every step t of the preceding
+        ``window`` frames (fewer at the start), (N, T); what a real-time classifier sees."""
+        x = np.asarray(sequences, dtype=np.float64)
+        logb = self.log_emissions(self._transform(x))
+        log_a, log_pi = _log(self.transmat), _log(self.startprob)
+        n, t_max, _ = logb.shape
+        out = np.empty((n, t_max))
+        jac = self._log_jacobian()
+        for t in range(t_max):
+            s = max(0, t + 1 - window)
+            alpha = log_pi + logb[:, s]
+            for u in range(s + 1, t + 1):
+                alpha = logsumexp(alpha[:, :, None] + log_a[None], axis=1) + logb[:, u]
+            out[:, t] = logsumexp(alpha, axis=1) + (t + 1 - s) * jac
+        return out
+
+    # -- parameters as plain arrays (for safetensors) ---------------------------------------------
+    def state_dict(self) -> dict[str, np.ndarray]:
+        return {"offset": self.offset, "scale": self.scale, "startprob": self.startprob,
+                "transmat": self.transmat, "means": self.means, "covars": self.covars}
+
+    def load_state_dict(self, d: dict[str, np.ndarray]) -> GaussianHMM:
+        for k, v in d.items():
+            setattr(self, k, np.asarray(v, dtype=np.float64))
+        return self
+
+
+def _group(seqs: list[np.ndarray], transform) -> list[np.ndarray]:
+    return [z for _, z in _group_indexed(seqs, transform)]
+
+
+def _group_indexed(seqs: list[np.ndarray], transform):
+    """Sequences of equal length stacked into (N, T, D) batches, with their indices."""
+    by_len: dict[int, list[int]] = {}
+    for i, s in enumerate(seqs):
+        by_len.setdefault(len(s), []).append(i)
+    for _length, idx in sorted(by_len.items()):
+        yield np.array(idx), transform(np.stack([seqs[i] for i in idx]))
+
+
+class StreamingScorer:
+    """Window log-likelihoods of several HMMs, updated one sample at a time.
+
+    Keeps ``window`` forward recursions in flight (one per possible window start) for all
+    models at once, in a ring of slots, so a new sample costs one batched recursion step however
+    long the window: the oldest recursion is the window of the last ``window`` samples (fewer at
+    the start). The recursion runs in scaled probability space (a matrix product) rather than
+    as a log-sum-exp, which is exact and four times faster at this size.
+    """
+
+    def __init__(self, models: Sequence[GaussianHMM], window: int):
+        self.window = window
+        self.m = len(models)
+        self.k = models[0].n_states
+        d = models[0].means.shape[1]
+        full = models[0].covariance == "full"
+        self.offset = np.stack([h.offset for h in models])              # (M, D)
+        self.scale = np.stack([h.scale for h in models])
+        self.means = np.stack([h.means for h in models])                # (M, K, D)
+        if full:
+            chol = np.linalg.cholesky(np.stack([h.covars for h in models]))
+            self.prec_chol = np.linalg.inv(chol)                        # (M, K, D, D)
+            logdet = 2.0 * np.log(np.diagonal(chol, axis1=2, axis2=3)).sum(axis=2)
+        else:
+            cov = np.stack([h.covars for h in models])
+            self.prec_chol = None
+            self.inv_var = 1.0 / cov
+            logdet = np.log(cov).sum(axis=2)
+        self.const = (-0.5 * (d * LOG_2PI + logdet)
+                      - np.log(self.scale).sum(axis=1)[:, None])         # (M, K), Jacobian in
+        self.log_pi = np.stack([_log(h.startprob) for h in models])      # (M, K)
+        self.trans = np.stack([h.transmat for h in models])              # (M, K, K)
+        self.reset()
+
+    def reset(self) -> None:
+        self.alpha = np.full((self.m, self.window, self.k), -np.inf)  # (M, slots, K)
+        self.n = 0      # windows in flight
+        self.pos = 0    # the slot the next window starts in
+
+    def update(self, x: np.ndarray) -> np.ndarray:
+        """Add one sample (D,); return each model's log-likelihood of the current window."""
+        z = (np.asarray(x, dtype=np.float64) - self.offset) / self.scale    # (M, D)
+        diff = z[:, None, :] - self.means                                   # (M, K, D)
+        if self.prec_chol is not None:
+            sol = np.matmul(self.prec_chol, diff[..., None])[..., 0]
+            maha = (sol * sol).sum(axis=2)
+        else:
+            maha = (diff * diff * self.inv_var).sum(axis=2)
+        logb = self.const - 0.5 * maha                                      # (M, K)
+        if self.n == self.window:
+            self.n -= 1  # the oldest window is complete: its slot starts the new one
+        if self.n:
+            a = self.alpha
+            mx = a.max(axis=2, keepdims=True)
+            mx = np.where(np.isfinite(mx), mx, 0.0)
+            with np.errstate(divide="ignore"):
+                self.alpha = np.log(np.matmul(np.exp(a - mx), self.trans)) + mx + logb[:, None]
+        self.alpha[:, self.pos] = self.log_pi + logb
+        self.pos = (self.pos + 1) % self.window
+        self.n += 1
+        oldest = (self.pos - self.n) % self.window
+        return logsumexp(self.alpha[:, oldest], axis=1)
