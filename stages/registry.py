@@ -7,9 +7,12 @@ code never changes another domain's code hash.
 
 import stages.tactile.record  # noqa: F401
 import stages.tactile.steps.baseline  # noqa: F401
+import stages.tactile.steps.cnn  # noqa: F401
+import stages.tactile.steps.evaluate  # noqa: F401
 import stages.tactile.steps.hmm  # noqa: F401
 import stages.tactile.steps.hmm_features  # noqa: F401
 import stages.tactile.steps.images  # noqa: F401
 import stages.tactile.steps.labels  # noqa: F401
+import stages.tactile.steps.mve  # noqa: F401
 import stages.tactile.steps.trials  # noqa: F401
 import stages.tactile.steps.undersample  # noqa: F401

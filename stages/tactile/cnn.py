@@ -1,0 +1,215 @@
+"""The Chapter 3 networks: a CNN that regresses the direction (sin, cos) of a perturbation from
+one tactile image, and an MVE network that estimates the variance of that estimate.
+
+Read top to bottom: the network (3.3.3), the losses (eqs. 3.2 and 3.3), the training loop, the
+three MVE phases (3.3.4), the uncertainty of eq. 3.4, and the angular metrics. Plain torch, no
+framework; everything a real robot needs to load the weights and run them is here.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+
+@dataclass
+class TrainConfig:
+    lr: float = 1e-4
+    weight_decay: float = 1e-3
+    batch_size: int = 256
+    epochs: int = 15
+
+
+# -- the network ---------------------------------------------------------------------------------
+
+
+class TactileCNN(nn.Module):
+    """20 x 20 image(s) -> 2 outputs. conv 64 4x4/2, conv 128 4x4/2 + BN, conv 256 4x4/2 + BN,
+    leaky ReLU after each, padding 1 (20 -> 10 -> 5 -> 2: 1,024 features), one linear layer.
+
+    ``head="direction"``: the outputs are normalised to a unit (sin, cos) vector;
+    ``head="variance"``: an exponential makes them positive variances (the MVE network).
+    ``scale`` divides the input (the training images' standard deviation, stored with the
+    weights so the network takes raw electrode-change images).
+    """
+
+    def __init__(self, in_channels: int = 1, head: str = "direction"):
+        super().__init__()
+        if head not in ("direction", "variance"):
+            raise ValueError(f"head {head!r}: expected 'direction' or 'variance'")
+        self.head = head
+        self.conv1 = nn.Conv2d(in_channels, 64, 4, stride=2, padding=1)
+        self.conv2 = nn.Conv2d(64, 128, 4, stride=2, padding=1)
+        self.bn2 = nn.BatchNorm2d(128)
+        self.conv3 = nn.Conv2d(128, 256, 4, stride=2, padding=1)
+        self.bn3 = nn.BatchNorm2d(256)
+        self.fc = nn.Linear(256 * 2 * 2, 2)
+        self.register_buffer("scale", torch.ones(()))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        x = x / self.scale
+        x = F.leaky_relu(self.conv1(x))
+        x = F.leaky_relu(self.bn2(self.conv2(x)))
+        x = F.leaky_relu(self.bn3(self.conv3(x)))
+        out = self.fc(x.flatten(1))
+        if self.head == "direction":
+            return F.normalize(out, dim=1)   # (sin, cos) on the unit circle
+        return torch.exp(out)                # (var_sin, var_cos) > 0
+
+    def raw(self, x: torch.Tensor) -> torch.Tensor:
+        """The linear layer's output before normalisation or exponential."""
+        x = x / self.scale
+        x = F.leaky_relu(self.conv1(x))
+        x = F.leaky_relu(self.bn2(self.conv2(x)))
+        x = F.leaky_relu(self.bn3(self.conv3(x)))
+        return self.fc(x.flatten(1))
+
+
+# -- losses ---------------------------------------------------------------------------------------
+
+
+def mse_loss(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """Eq. 3.2, averaged over the batch and the two outputs."""
+    return ((pred - target) ** 2).mean()
+
+
+def mve_loss(mean: torch.Tensor, var: torch.Tensor, target: torch.Tensor,
+             beta: float = 0.0) -> torch.Tensor:
+    """Eq. 3.3 (the Gaussian negative log-likelihood up to a constant), averaged per value.
+
+    ``beta > 0`` weights each term by var**beta (not differentiated): the beta-NLL of Seitzer
+    et al. 2022, which stops the 1/var factor from letting the lowest-variance samples drive
+    the mean network."""
+    nll = 0.5 * (torch.log(var) + (target - mean) ** 2 / var)
+    if beta:
+        nll = nll * var.detach() ** beta
+    return nll.mean()
+
+
+# -- training -------------------------------------------------------------------------------------
+
+
+def iterate_batches(n: int, batch_size: int, generator: torch.Generator):
+    """Shuffled index batches over all images (trials and time steps mixed), one epoch."""
+    order = torch.randperm(n, generator=generator)
+    for i in range(0, n, batch_size):
+        yield order[i: i + batch_size]
+
+
+@torch.no_grad()
+def predict(model: nn.Module, images: torch.Tensor, batch_size: int = 2048) -> torch.Tensor:
+    model.eval()
+    return torch.cat([model(images[i: i + batch_size]) for i in range(0, len(images),
+                                                                       batch_size)])
+
+
+def train_direction(model: TactileCNN, x: torch.Tensor, y: torch.Tensor, x_test: torch.Tensor,
+                    y_test: torch.Tensor, cfg: TrainConfig, generator: torch.Generator
+                    ) -> tuple[list[float], list[float]]:
+    """Adam on the MSE (eq. 3.2). Returns the training-batch MSE per iteration and the test
+    MSE per epoch (Figure 3.4)."""
+    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    batch_mse, test_mse = [], []
+    for _ in range(cfg.epochs):
+        model.train()
+        for idx in iterate_batches(len(x), cfg.batch_size, generator):
+            loss = mse_loss(model(x[idx]), y[idx])
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            batch_mse.append(loss.item())
+        test_mse.append(float(mse_loss(predict(model, x_test), y_test)))
+    return batch_mse, test_mse
+
+
+def train_mve(mean_net: TactileCNN, var_net: TactileCNN, x: torch.Tensor, y: torch.Tensor,
+              cfg: TrainConfig, variance_epochs: int, joint_epochs: int,
+              generator: torch.Generator, joint_lr_factor: float = 0.1,
+              joint_beta: float = 0.5) -> list[float]:
+    """Phases 2 and 3 of Nix and Weigend, after the mean network's own training (phase 1):
+    the variance network alone with the mean frozen, on eq. 3.3; then both jointly, at a tenth
+    of the learning rate and with the beta-NLL weighting (plain joint NLL lets the 1/var factor
+    of the most certain samples pull the mean network off, which then inflates every variance).
+    The variance output's bias starts at log(MSE) of the trained mean (Sluijterman et al.)."""
+    with torch.no_grad():
+        resid = ((predict(mean_net, x) - y) ** 2).mean(dim=0)
+        var_net.fc.weight.mul_(0.01)
+        var_net.fc.bias.copy_(torch.log(resid.clamp_min(1e-8)))
+    losses = []
+    for phase, epochs in (("variance", variance_epochs), ("joint", joint_epochs)):
+        joint = phase == "joint"
+        params = list(var_net.parameters()) + (list(mean_net.parameters()) if joint else [])
+        opt = torch.optim.Adam(params, lr=cfg.lr * (joint_lr_factor if joint else 1.0),
+                               weight_decay=cfg.weight_decay)
+        for _ in range(epochs):
+            var_net.train()
+            mean_net.train(phase == "joint")
+            for idx in iterate_batches(len(x), cfg.batch_size, generator):
+                if phase == "joint":
+                    mean = mean_net(x[idx])
+                else:
+                    with torch.no_grad():
+                        mean = mean_net(x[idx])
+                loss = mve_loss(mean, var_net(x[idx]), y[idx], joint_beta if joint else 0.0)
+                opt.zero_grad(set_to_none=True)
+                loss.backward()
+                opt.step()
+                losses.append(loss.item())
+    return losses
+
+
+# -- uncertainty (eq. 3.4) and angular metrics ----------------------------------------------------
+
+
+def z_value(confidence: float) -> float:
+    """z_{1 - alpha/2} for a two-sided interval at ``confidence`` = 1 - alpha."""
+    from statistics import NormalDist
+
+    return NormalDist().inv_cdf(0.5 + confidence / 2.0)
+
+
+def uncertainty_deg(sin: np.ndarray, cos: np.ndarray, var_sin: np.ndarray, var_cos: np.ndarray,
+                    confidence: float) -> np.ndarray:
+    """Eq. 3.4: bounds sin +- z sigma_sin and cos +- z sigma_cos; the four angles of the bound
+    combinations; the largest offset from the point estimate, in degrees."""
+    z = z_value(confidence)
+    theta = np.arctan2(sin, cos)
+    ds, dc = z * np.sqrt(var_sin), z * np.sqrt(var_cos)
+    worst = np.zeros_like(theta)
+    for s in (sin - ds, sin + ds):
+        for c in (cos - dc, cos + dc):
+            worst = np.maximum(worst, np.abs(angle_error_deg(np.arctan2(s, c), theta)))
+    return worst
+
+
+def angle_error_deg(estimate: np.ndarray, truth: np.ndarray) -> np.ndarray:
+    """Signed angular error with wrap-around, degrees in [-180, 180)."""
+    d = np.asarray(estimate) - np.asarray(truth)
+    return np.degrees(np.arctan2(np.sin(d), np.cos(d)))
+
+
+def error_rate_at(abs_err_deg: np.ndarray, uncertainty_deg: float | np.ndarray) -> np.ndarray:
+    """Fraction of estimates whose absolute error exceeds the uncertainty u: P(|err| > u)."""
+    u = np.atleast_1d(uncertainty_deg)
+    return (np.asarray(abs_err_deg)[None, :] > u[:, None]).mean(axis=1)
+
+
+def uncertainty_at_error_rate(abs_err_deg: np.ndarray, rate: float) -> float:
+    """The smallest u with error_rate_at(u) <= rate: at most rate * n errors exceed it."""
+    e = np.sort(np.asarray(abs_err_deg))
+    k = int(np.floor(rate * len(e) + 1e-9))  # how many may exceed u
+    return float(e[len(e) - k - 1]) if k < len(e) else 0.0
+
+
+def direction_targets(angle: np.ndarray) -> np.ndarray:
+    """(sin, cos) labels of angles (rad), float32 (n, 2)."""
+    return np.stack([np.sin(angle), np.cos(angle)], axis=1).astype(np.float32)
+
+
+def to_angle(sin_cos: np.ndarray) -> np.ndarray:
+    return np.mod(np.arctan2(sin_cos[:, 0], sin_cos[:, 1]), 2 * math.pi)

@@ -1,0 +1,115 @@
+"""``tactile.cnn@ch3``: the direction CNN, one model per cross-validation fold (3.3.3, 3.3.5).
+
+Each fold trains on the images of the other folds (80 %) and predicts its own (20 %). Outputs:
+models/fold-N.safetensors (weights and the input scale), train_history.parquet (fold,
+iteration, training-batch MSE), test_history.parquet (fold, epoch, test MSE) for Figure 3.4,
+and predictions.parquet (every test image: fold, trial, step, label and estimated sin/cos).
+"""
+
+from __future__ import annotations
+
+from pipeline import stage
+
+
+def load_images(folder, channels: str, sensor: int):
+    """(x (N, C, 20, 20) float32, y (N, 2), index rows) from tactile.images' outputs.
+
+    channels "one": sensor ``sensor``'s image; "both": the two sensors as two channels."""
+    import numpy as np
+
+    from stages.tactile.cnn import direction_targets
+    from stages.tactile.steps.io import read_table, take
+
+    imgs = np.load(folder / "images.npy", mmap_mode="r")
+    idx = read_table(folder / "index.parquet")
+    s0 = np.nonzero(idx["sensor"] == (sensor if channels == "one" else 0))[0]
+    if channels == "one":
+        x = np.asarray(imgs[s0])[:, None]
+    elif channels == "both":
+        s1 = np.nonzero(idx["sensor"] == 1)[0]
+        x = np.stack([np.asarray(imgs[s0]), np.asarray(imgs[s1])], axis=1)
+    else:
+        raise ValueError(f"tactile.cnn.channels = {channels!r}: expected \"one\" or \"both\"")
+    rows = take(idx, s0)
+    return x.astype(np.float32), direction_targets(rows["label_angle"]), rows
+
+
+def torch_setup(threads: int, seed: int):
+    import torch
+
+    torch.set_num_threads(threads)
+    torch.use_deterministic_algorithms(True)
+    torch.manual_seed(seed)
+    g = torch.Generator()
+    g.manual_seed(seed)
+    return torch, g
+
+
+def train_fold(job: dict) -> dict:
+    """Worker: train and test one fold's direction CNN."""
+    import numpy as np
+
+    from stages.tactile.cnn import TactileCNN, TrainConfig, predict, train_direction
+
+    torch, g = torch_setup(job["threads"], job["seed"])
+    x, y, rows = load_images(job["images"], job["channels"], job["sensor"])
+    test = rows["fold"] == job["fold"]
+    xt, yt = torch.from_numpy(x[~test]), torch.from_numpy(y[~test])
+    xv, yv = torch.from_numpy(x[test]), torch.from_numpy(y[test])
+    model = TactileCNN(in_channels=x.shape[1], head="direction")
+    model.scale.fill_(float(xt.std()) or 1.0)
+    batch_mse, test_mse = train_direction(model, xt, yt, xv, yv, TrainConfig(**job["train"]), g)
+    pred = predict(model, xv).numpy()
+    return {"state": {k: v.detach().numpy().copy() for k, v in model.state_dict().items()},
+            "batch_mse": batch_mse, "test_mse": test_mse, "pred": pred,
+            "test_rows": np.nonzero(test)[0]}
+
+
+def save_weights(path, state: dict) -> None:
+    import numpy as np
+    from safetensors.numpy import save_file
+
+    save_file({k: np.ascontiguousarray(v) for k, v in sorted(state.items())}, str(path))
+
+
+@stage("tactile.cnn", foreach=["ch3"], inputs=["tactile.images@{item}"],
+       params=["tactile.cnn"],
+       outputs=["models/", "train_history.parquet", "test_history.parquet",
+                "predictions.parquet"])
+def cnn(ctx) -> None:
+    """Train the direction CNN of every fold and predict its test images."""
+    import numpy as np
+
+    from stages.tactile.steps.io import read_table, write_table
+
+    c = ctx.params.table("tactile.cnn")
+    images = ctx.input(f"tactile.images@{ctx.item}")
+    folds = sorted(set(read_table(images / "index.parquet")["fold"].tolist()))
+    train = {k: c[k] for k in ("lr", "weight_decay", "batch_size", "epochs")}
+    jobs = [{"images": images, "fold": f, "channels": c["channels"], "sensor": c["sensor"],
+             "train": train, "threads": ctx.threads, "seed": ctx.seed(f"fold-{f}") % 2**31}
+            for f in folds]
+    results = ctx.map(train_fold, jobs, desc=f"tactile.cnn@{ctx.item} folds")
+    _, _, rows = load_images(images, c["channels"], c["sensor"])
+    (ctx.out / "models").mkdir()
+    hist, test_hist, preds = [], [], []
+    for f, r in zip(folds, results, strict=True):
+        save_weights(ctx.out / "models" / f"fold-{f + 1}.safetensors", r["state"])
+        hist += [(f, i, v) for i, v in enumerate(r["batch_mse"])]
+        test_hist += [(f, e, v) for e, v in enumerate(r["test_mse"])]
+        preds.append((r["test_rows"], r["pred"]))
+    write_table(ctx.out / "train_history.parquet",
+                {"fold": [h[0] for h in hist], "iteration": [h[1] for h in hist],
+                 "batch_mse": [h[2] for h in hist]})
+    write_table(ctx.out / "test_history.parquet",
+                {"fold": [h[0] for h in test_hist], "epoch": [h[1] for h in test_hist],
+                 "test_mse": [h[2] for h in test_hist]})
+    order = np.concatenate([p[0] for p in preds])
+    est = np.concatenate([p[1] for p in preds])
+    write_table(ctx.out / "predictions.parquet", {
+        "row": order, "fold": rows["fold"][order], "trial_id": rows["trial_id"][order],
+        "session_file": rows["session_file"][order], "step": rows["step"][order],
+        "label_angle": rows["label_angle"][order], "sin": est[:, 0], "cos": est[:, 1]})
+    ctx.metrics({"folds": len(folds), "test_mse_final": [r["test_mse"][-1] for r in results],
+                 "iterations_per_fold": len(results[0]["batch_mse"]),
+                 "images": int(len(rows["fold"]))})

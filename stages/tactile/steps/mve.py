@@ -1,0 +1,84 @@
+"""``tactile.mve@ch3``: the MVE variance network of each fold (3.3.4, 3.3.6).
+
+Phase 1 is the fold's direction CNN from tactile.cnn (the mean network trained alone on the
+MSE, on the fold's training images). Phase 2 trains the variance network (same architecture,
+exponential output) on eq. 3.3 with the mean network frozen. Phase 3 trains both jointly on
+eq. 3.3 in its beta-NLL form (beta 0.5, a tenth of the learning rate): with the plain joint NLL
+the 1/var factor of the most certain images pulled the mean network off and every variance grew.
+Phases 2 and 3 use the same training images as phase 1. Nix and Weigend held out a separate
+subset, so the variance is not fitted to residuals the mean network has memorised; that would
+cost the mean network (and Table 3.1) part of its training data. Instead the variance output
+starts at log(MSE) (Sluijterman et al. 2023), and tactile.evaluate reports the empirical
+coverage of each interval on the test fold, which shows whether the intervals are too narrow.
+Outputs models/fold-N.safetensors (mean and variance networks), predictions.parquet (test
+images: mean sin/cos and variances) and train_history.parquet (the loss per iteration).
+"""
+
+from __future__ import annotations
+
+from pipeline import stage
+
+
+def train_fold(job: dict) -> dict:
+    import numpy as np
+    from safetensors.numpy import load_file
+
+    from stages.tactile.cnn import TactileCNN, TrainConfig, predict, train_mve
+    from stages.tactile.steps.cnn import load_images, torch_setup
+
+    torch, g = torch_setup(job["threads"], job["seed"])
+    x, y, rows = load_images(job["images"], job["channels"], job["sensor"])
+    test = rows["fold"] == job["fold"]
+    xt, yt = torch.from_numpy(x[~test]), torch.from_numpy(y[~test])
+    mean_net = TactileCNN(in_channels=x.shape[1], head="direction")
+    mean_net.load_state_dict({k: torch.from_numpy(v) for k, v in load_file(job["cnn"]).items()})
+    var_net = TactileCNN(in_channels=x.shape[1], head="variance")
+    var_net.scale.copy_(mean_net.scale)
+    losses = train_mve(mean_net, var_net, xt, yt, TrainConfig(**job["train"]),
+                       job["variance_epochs"], job["joint_epochs"], g)
+    xv = torch.from_numpy(x[test])
+    state = {f"mean.{k}": v.detach().numpy().copy() for k, v in mean_net.state_dict().items()}
+    state |= {f"var.{k}": v.detach().numpy().copy() for k, v in var_net.state_dict().items()}
+    return {"state": state, "mean": predict(mean_net, xv).numpy(),
+            "var": predict(var_net, xv).numpy(), "losses": losses,
+            "test_rows": np.nonzero(test)[0]}
+
+
+@stage("tactile.mve", foreach=["ch3"], inputs=["tactile.images@{item}", "tactile.cnn@{item}"],
+       params=["tactile.cnn", "tactile.mve"], outputs=["models/", "predictions.parquet",
+                                                        "train_history.parquet"])
+def mve(ctx) -> None:
+    """Train each fold's variance network on top of its direction CNN."""
+    import numpy as np
+
+    from stages.tactile.steps.cnn import load_images, save_weights
+    from stages.tactile.steps.io import read_table, write_table
+
+    c = ctx.params.table("tactile.cnn")
+    m = ctx.params.table("tactile.mve")
+    images = ctx.input(f"tactile.images@{ctx.item}")
+    cnn_dir = ctx.input(f"tactile.cnn@{ctx.item}")
+    folds = sorted(set(read_table(images / "index.parquet")["fold"].tolist()))
+    train = {k: c[k] for k in ("lr", "weight_decay", "batch_size", "epochs")}
+    jobs = [{"images": images, "fold": f, "channels": c["channels"], "sensor": c["sensor"],
+             "train": train, "cnn": str(cnn_dir / "models" / f"fold-{f + 1}.safetensors"),
+             "variance_epochs": m["variance_epochs"], "joint_epochs": m["joint_epochs"],
+             "threads": ctx.threads, "seed": ctx.seed(f"fold-{f}") % 2**31} for f in folds]
+    results = ctx.map(train_fold, jobs, desc=f"tactile.mve@{ctx.item} folds")
+    _, _, rows = load_images(images, c["channels"], c["sensor"])
+    (ctx.out / "models").mkdir()
+    for f, r in zip(folds, results, strict=True):
+        save_weights(ctx.out / "models" / f"fold-{f + 1}.safetensors", r["state"])
+    order = np.concatenate([r["test_rows"] for r in results])
+    mean = np.concatenate([r["mean"] for r in results])
+    var = np.concatenate([r["var"] for r in results])
+    write_table(ctx.out / "predictions.parquet", {
+        "row": order, "fold": rows["fold"][order], "trial_id": rows["trial_id"][order],
+        "session_file": rows["session_file"][order], "label_angle": rows["label_angle"][order],
+        "sin": mean[:, 0], "cos": mean[:, 1], "var_sin": var[:, 0], "var_cos": var[:, 1]})
+    write_table(ctx.out / "train_history.parquet", {
+        "fold": [f for f, r in zip(folds, results, strict=True) for _ in r["losses"]],
+        "iteration": [i for r in results for i in range(len(r["losses"]))],
+        "mve_loss": [v for r in results for v in r["losses"]]})
+    ctx.metrics({"folds": len(folds), "var_sin_median": float(np.median(var[:, 0])),
+                 "var_cos_median": float(np.median(var[:, 1]))})
