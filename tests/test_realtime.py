@@ -1,0 +1,76 @@
+"""The streaming estimator: gated by fingerpad motion, context rule, replay of a session."""
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+
+def nets(tmp_path):
+    from safetensors.numpy import save_file
+
+    from stages.tactile.cnn import TactileCNN
+
+    torch.manual_seed(0)
+    mean, var = TactileCNN(), TactileCNN(head="variance")
+    state = {f"mean.{k}": v.numpy() for k, v in mean.state_dict().items()}
+    state |= {f"var.{k}": v.numpy() for k, v in var.state_dict().items()}
+    path = tmp_path / "fold-1.safetensors"
+    save_file(state, str(path))
+    return path
+
+
+def test_gate_and_context_rule(tmp_path):
+    from stages.tactile.realtime import DirectionEstimator, load_models
+
+    mean, var = load_models(str(nets(tmp_path)))
+    est = DirectionEstimator(mean, var, baseline_frames=20, target_deg=0.0,
+                             tolerance_deg=180.0)
+    rng = np.random.default_rng(0)
+    rest = 2500 + rng.normal(0, 5, (60, 19))
+    out = [est.update(k, e) for k, e in enumerate(rest)]
+    assert not any(r.active for r in out)  # noise alone never opens the gate
+    ramp = rest[-1] + np.linspace(0, 400, 20)[:, None] * rng.uniform(-1, 1, 19)
+    out = [est.update(100 + k, e) for k, e in enumerate(ramp)]
+    assert out[-1].active and out[-1].angle_deg is not None and out[-1].act
+    assert 0 <= out[-1].angle_deg < 360 and out[-1].uncertainty_deg >= 0
+
+
+def test_replay_of_a_recorded_session(tiny_ch3, tmp_path):
+    from stages.logs.reader import decode_generic, scan_mcap
+    from stages.tactile.realtime import replay
+
+    session = tiny_ch3.root / "data_raw/tactile/ch3/session-01.mcap"
+    res = replay(str(session), str(nets(tmp_path)))
+    assert res["active_frames"] > 0 and res["latency_ms_median"] < 20
+    scan = scan_mcap(session, {"/trial/events"})
+    td = scan.topics["/trial/events"]
+    ev = decode_generic(td.schema, scan.schemas[td.schema], td.payloads)
+    t = {(e.trial_id, e.event): e.header.stamp.sec * 10**9 + e.header.stamp.nanosec for e in ev}
+    trials = {e.trial_id for e in ev}
+    stable = [(t[(i, "baseline_start")] + 2_600_000_000, t[(i, "perturbation_start")])
+              for i in trials]
+    moving = [(t[(i, "perturbation_start")], t[(i, "release")]) for i in trials]
+    # the gate stays shut through the stable grasp and opens during every perturbation
+    assert not any(a <= x < b for a, b in stable for x in res["active_times_ns"])
+    assert all(any(a <= x <= b for x in res["active_times_ns"]) for a, b in moving)
+
+
+def test_fast_numpy_path_equals_the_torch_model():
+    from stages.tactile.cnn import TactileCNN
+    from stages.tactile.realtime import FastCNN
+
+    torch.manual_seed(3)
+    for head in ("direction", "variance"):
+        net = TactileCNN(head=head)
+        net.train()
+        for _ in range(3):  # give the batch norms non-trivial running statistics
+            net(torch.randn(64, 1, 20, 20) * 200)
+        net.eval()
+        net.scale.fill_(150.0)
+        fast = FastCNN(net)
+        x = torch.randn(5, 1, 20, 20) * 300
+        with torch.no_grad():
+            ref = net(x).numpy()
+        ours = np.stack([fast(xi) for xi in x.numpy()])
+        np.testing.assert_allclose(ours, ref, rtol=2e-4, atol=1e-6)
