@@ -274,7 +274,36 @@ COMMANDS = {"run": cmd_run, "status": cmd_status, "dag": cmd_dag, "show": cmd_sh
             "verify": cmd_verify, "diff": cmd_diff}
 
 
+def _extension(name: str):
+    """A command a workspace adds in params.toml: ``[mfm] commands = {NAME = "module:function"}``.
+
+    The function takes the remaining arguments and returns an exit status; the engine itself
+    stays free of domain commands."""
+    import importlib
+    import tomllib
+
+    from .workspace import find_root
+
+    try:
+        root = find_root()
+        with open(root / "params.toml", "rb") as f:
+            spec = tomllib.load(f).get("mfm", {}).get("commands", {}).get(name)
+    except (MFMError, OSError, tomllib.TOMLDecodeError):
+        return None
+    if not spec:
+        return None
+    module, _, func = spec.partition(":")
+    if str(root) not in sys.path:
+        sys.path.insert(0, str(root))
+    return getattr(importlib.import_module(module), func)
+
+
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if argv and argv[0] not in COMMANDS and not argv[0].startswith("-"):
+        ext = _extension(argv[0])
+        if ext is not None:
+            return int(ext(argv[1:]) or 0)
     args = _parser().parse_args(argv)
     try:
         return COMMANDS[args.cmd](args)

@@ -74,3 +74,11 @@ def test_fast_numpy_path_equals_the_torch_model():
             ref = net(x).numpy()
         ours = np.stack([fast(xi) for xi in x.numpy()])
         np.testing.assert_allclose(ours, ref, rtol=2e-4, atol=1e-6)
+
+
+def test_mfm_replay_command(tiny_ch3, tmp_path):
+    session = tiny_ch3.root / "data_raw/tactile/ch3/session-01.mcap"
+    r = tiny_ch3.mfm("replay", str(session), "--models", str(nets(tmp_path)))
+    assert "latency_ms_median" in r.stdout and "'frames': " in r.stdout
+    r = tiny_ch3.mfm("replay", str(session), "--models", "missing.safetensors", check=False)
+    assert r.returncode == 2 and "models file missing.safetensors not found" in r.stderr

@@ -8,14 +8,15 @@ of each electrode, since signed derivatives of compressed and bulging electrodes
 context rule acts only when the
 direction is within +-15 degrees of a target (release when the box is pulled distally).
 
-Library code: numpy and torch, no engine, no simulator. ``python -m stages.tactile.realtime
-SESSION.mcap MODELS.safetensors`` replays a recorded session and prints a timeline of decisions
-and the latency distribution.
+Library code: numpy and torch, no engine, no simulator. ``mfm replay SESSION.mcap [--models
+FILE]`` (or ``python -m stages.tactile.realtime``) replays a recorded session and prints a
+timeline of decisions and the latency distribution.
 """
 
 from __future__ import annotations
 
 import math
+import sys
 import time
 from collections import deque
 from dataclasses import dataclass
@@ -202,10 +203,23 @@ def replay(session: str, models: str, sensor_topic: str = "/biotac/left") -> dic
     return {**summary, "active_times_ns": active_times}
 
 
-if __name__ == "__main__":
-    import sys
+def main(argv: list[str] | None = None) -> int:
+    """``mfm replay SESSION.mcap [--models FILE]``: the estimator over a recorded session."""
+    import argparse
 
-    if len(sys.argv) != 3:
-        raise SystemExit("usage: python -m stages.tactile.realtime SESSION.mcap "
-                         "MODELS.safetensors")
-    replay(sys.argv[1], sys.argv[2])
+    ap = argparse.ArgumentParser(prog="mfm replay", description=main.__doc__)
+    ap.add_argument("session", help="a tactile session MCAP (docs/raw-logs.md)")
+    ap.add_argument("--models", default="artifacts/tactile.mve@ch3/models/fold-1.safetensors",
+                    help="a tactile.mve (or tactile.cnn) fold's safetensors")
+    ap.add_argument("--topic", default="/biotac/left")
+    args = ap.parse_args(argv)
+    for path, what in ((args.session, "session"), (args.models, "models")):
+        if not __import__("os").path.exists(path):
+            print(f"mfm replay: {what} file {path} not found", file=sys.stderr)
+            return 2
+    res = replay(args.session, args.models, args.topic)
+    return 0 if res["frames"] else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
