@@ -1,0 +1,359 @@
+"""The ICRA 2019 BioTac force-estimation network (Sundaralingam et al.), ported to torch.
+
+Three parts, read top to bottom: a reader for TensorFlow 1 checkpoints (the "tensor bundle":
+a LevelDB-format sorted table of BundleEntryProto records in the .index file, raw tensor bytes
+in the .data file) in plain Python, no TensorFlow; the network with the checkpoint's weights
+mapped in; its preprocessing from tared electrode values (the electrode voxel grid, the contact
+point estimate and its one-hot grid, the PDC gate). Facts: ../shared/facts/icra19-force-net.md.
+
+Tare sign: the original and our logs both use raw minus the no-contact baseline, so pressing
+(impedance up) gives positive tared values; tactile.baseline's changes can be fed as they are
+(they are taken against the stable grasp, not against no contact: see docs/tactile-prep.md).
+"""
+
+from __future__ import annotations
+
+import struct
+from pathlib import Path
+
+import numpy as np
+
+from stages.tactile.biotac import ELECTRODE_NORMALS, ELECTRODE_POS_MM
+
+TABLE_MAGIC = 0xDB4775248B80FB57
+DTYPES = {1: np.float32, 2: np.float64, 3: np.int32, 4: np.uint8, 5: np.int16, 6: np.int8,
+          9: np.int64, 10: np.bool_, 19: np.float16}
+
+
+class CheckpointError(Exception):
+    """A checkpoint file is missing, truncated, corrupt or not a TensorFlow tensor bundle."""
+
+
+# -- crc32c (Castagnoli), as TensorFlow checks tensor data ------------------------------------
+
+
+def _crc32c_table() -> list[int]:
+    table = []
+    for i in range(256):
+        c = i
+        for _ in range(8):
+            c = (c >> 1) ^ 0x82F63B78 if c & 1 else c >> 1
+        table.append(c)
+    return table
+
+
+_CRC_TABLE = _crc32c_table()
+
+
+def crc32c(data: bytes) -> int:
+    crc = 0xFFFFFFFF
+    table = _CRC_TABLE
+    for b in data:
+        crc = table[(crc ^ b) & 0xFF] ^ (crc >> 8)
+    return crc ^ 0xFFFFFFFF
+
+
+def unmask_crc(masked: int) -> int:
+    """LevelDB/TensorFlow store crc32c masked: rot(crc, 15) + 0xa282ead8."""
+    rot = (masked - 0xA282EAD8) & 0xFFFFFFFF
+    return ((rot >> 17) | (rot << 15)) & 0xFFFFFFFF
+
+
+# -- protobuf wire format, just enough for BundleEntryProto -------------------------------------
+
+
+def _varint(buf: bytes, off: int) -> tuple[int, int]:
+    shift = result = 0
+    while True:
+        if off >= len(buf):
+            raise CheckpointError("truncated varint")
+        b = buf[off]
+        off += 1
+        result |= (b & 0x7F) << shift
+        if not b & 0x80:
+            return result, off
+        shift += 7
+
+
+def _fields(buf: bytes):
+    off = 0
+    while off < len(buf):
+        key, off = _varint(buf, off)
+        num, wire = key >> 3, key & 7
+        if wire == 0:
+            val, off = _varint(buf, off)
+        elif wire == 1:
+            val, off = struct.unpack_from("<Q", buf, off)[0], off + 8
+        elif wire == 2:
+            n, off = _varint(buf, off)
+            val, off = buf[off: off + n], off + n
+        elif wire == 5:
+            val, off = struct.unpack_from("<I", buf, off)[0], off + 4
+        else:
+            raise CheckpointError(f"unsupported protobuf wire type {wire}")
+        yield num, val
+
+
+def _entry(buf: bytes) -> dict:
+    e = {"dtype": 0, "shape": [], "shard_id": 0, "offset": 0, "size": 0, "crc32c": None}
+    for num, val in _fields(buf):
+        if num == 1:
+            e["dtype"] = val
+        elif num == 2:
+            for n2, dim in _fields(val):
+                if n2 == 2:
+                    e["shape"].append(next((v for k, v in _fields(dim) if k == 1), 0))
+        elif num == 3:
+            e["shard_id"] = val
+        elif num == 4:
+            e["offset"] = val
+        elif num == 5:
+            e["size"] = val
+        elif num == 6:
+            e["crc32c"] = val
+    return e
+
+
+# -- the LevelDB table of the .index file -------------------------------------------------------
+
+
+def _block(data: bytes, offset: int, size: int, path: Path) -> bytes:
+    if offset + size + 5 > len(data):
+        raise CheckpointError(f"{path}: truncated (a block ends past the end of the file)")
+    block = data[offset: offset + size]
+    kind = data[offset + size]
+    (stored,) = struct.unpack_from("<I", data, offset + size + 1)
+    if crc32c(block + bytes([kind])) != unmask_crc(stored):
+        raise CheckpointError(f"{path}: corrupt (block checksum mismatch at byte {offset})")
+    if kind != 0:
+        raise CheckpointError(f"{path}: compressed table blocks (type {kind}) are not supported")
+    return block
+
+
+def _block_entries(block: bytes):
+    (n_restarts,) = struct.unpack_from("<I", block, len(block) - 4)
+    end = len(block) - 4 - 4 * n_restarts
+    off, key = 0, b""
+    while off < end:
+        shared, off = _varint(block, off)
+        non_shared, off = _varint(block, off)
+        vlen, off = _varint(block, off)
+        key = key[:shared] + block[off: off + non_shared]
+        off += non_shared
+        yield key, block[off: off + vlen]
+        off += vlen
+
+
+def read_index(path: str | Path) -> dict[str, dict]:
+    """{variable name: entry (dtype, shape, shard, offset, size, crc32c)} of a .index file."""
+    path = Path(path)
+    try:
+        data = path.read_bytes()
+    except FileNotFoundError:
+        raise CheckpointError(f"{path}: not found") from None
+    if len(data) < 48:
+        raise CheckpointError(f"{path}: too short for a TensorFlow checkpoint index")
+    (magic,) = struct.unpack_from("<Q", data, len(data) - 8)
+    if magic != TABLE_MAGIC:
+        raise CheckpointError(f"{path}: not a TensorFlow checkpoint index (bad table magic)")
+    footer = data[len(data) - 48: len(data) - 8]
+    _meta_off, o = _varint(footer, 0)
+    _meta_size, o = _varint(footer, o)
+    idx_off, o = _varint(footer, o)
+    idx_size, o = _varint(footer, o)
+    entries = {}
+    for _key, handle in _block_entries(_block(data, idx_off, idx_size, path)):
+        b_off, o = _varint(handle, 0)
+        b_size, _ = _varint(handle, o)
+        for key, value in _block_entries(_block(data, b_off, b_size, path)):
+            if key:  # the empty key holds the BundleHeaderProto
+                entries[key.decode()] = _entry(value)
+    if not entries:
+        raise CheckpointError(f"{path}: holds no tensors")
+    return entries
+
+
+def read_checkpoint(folder: str | Path, prefix: str = "model.ckpt") -> dict[str, np.ndarray]:
+    """Every tensor of a single-shard checkpoint, CRC-checked."""
+    folder = Path(folder)
+    index = read_index(folder / f"{prefix}.index")
+    data_path = folder / f"{prefix}.data-00000-of-00001"
+    try:
+        data = data_path.read_bytes()
+    except FileNotFoundError:
+        raise CheckpointError(f"{data_path}: not found") from None
+    out = {}
+    for name, e in index.items():
+        if e["shard_id"] != 0:
+            raise CheckpointError(f"{name}: sharded checkpoints are not supported")
+        if e["dtype"] not in DTYPES:
+            continue
+        raw = data[e["offset"]: e["offset"] + e["size"]]
+        if len(raw) != e["size"]:
+            raise CheckpointError(f"{data_path}: truncated (tensor {name} needs bytes "
+                                  f"{e['offset']}-{e['offset'] + e['size']}, the file has "
+                                  f"{len(data)})")
+        if e["crc32c"] is not None and crc32c(raw) != unmask_crc(e["crc32c"]):
+            raise CheckpointError(f"{data_path}: corrupt (crc32c mismatch in tensor {name})")
+        out[name] = np.frombuffer(raw, dtype=DTYPES[e["dtype"]]).reshape(e["shape"]).copy()
+    return out
+
+
+# -- preprocessing --------------------------------------------------------------------------------
+
+POS_M = ELECTRODE_POS_MM / 1000.0
+EDGES = np.histogramdd(POS_M, bins=(15, 15, 7))[1]
+GRID = (16, 16, 8)
+
+
+def voxel_index(points_m: np.ndarray) -> np.ndarray:
+    """numpy.digitize(point, edges) - 1 per axis, as the original (a -1 wraps, as there)."""
+    p = np.atleast_2d(points_m)
+    return np.stack([np.digitize(p[:, a], EDGES[a]) - 1 for a in range(3)], axis=1)
+
+
+ELECTRODE_VOXELS = voxel_index(POS_M)
+
+
+def contact_point(tared: np.ndarray) -> np.ndarray:
+    """Lin et al. (biotac.md 4): sum(e^2 p) / sum(e^2), projected to a 5.5 mm radius (the whole
+    vector on the tip, x > 0; only (y, z) on the cylinder). (n, 19) -> (n, 3) metres."""
+    e2 = np.asarray(tared, dtype=np.float64) ** 2
+    c = e2 @ POS_M / np.maximum(e2.sum(axis=1, keepdims=True), 1e-30)
+    r = 0.0055
+    tip = c[:, 0] > 0
+    out = c.copy()
+    norm = np.linalg.norm(c, axis=1, keepdims=True)
+    out[tip] = c[tip] / np.maximum(norm[tip], 1e-12) * r
+    yz = np.linalg.norm(c[~tip, 1:], axis=1, keepdims=True)
+    out[~tip, 1:] = c[~tip, 1:] / np.maximum(yz, 1e-12) * r
+    return out
+
+
+def voxelise(tared: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(electrode grid, contact-point one-hot grid), each (n, 16, 16, 8) float32."""
+    tared = np.atleast_2d(np.asarray(tared, dtype=np.float32))
+    n = len(tared)
+    el = np.zeros((n, *GRID), np.float32)
+    i, j, k = ELECTRODE_VOXELS.T
+    el[:, i, j, k] = tared
+    cp = np.zeros((n, *GRID), np.float32)
+    v = voxel_index(contact_point(tared))
+    cp[np.arange(n), v[:, 0], v[:, 1], v[:, 2]] = 1.0
+    return el, cp
+
+
+def normal_direction(tared: np.ndarray) -> np.ndarray:
+    """-sum(e_i n_i), normalised (biotac.md 4)."""
+    d = -np.asarray(tared, dtype=np.float64) @ ELECTRODE_NORMALS
+    return d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-12)
+
+
+# -- projection into the object's contact plane --------------------------------------------------
+
+
+def in_plane_angle(force_bt: np.ndarray, contact_angle: float) -> np.ndarray:
+    """The direction of a force (BioTac frame) within the contact plane, in the object's
+    force/torque-sensor convention (x distal along the face, y lateral; radians in [0, 2 pi)).
+
+    With the finger axis at ``contact_angle`` to the face, the plane is spanned by the distal
+    direction (cos a, 0, sin a) and the lateral axis (0, 1, 0) of the sensor frame, and the
+    contact normal is (sin a, 0, -cos a) (stages/tactile/biotac.py). The network estimates the
+    force the object applies to the fingertip, which opposes the gripper's motion: the same
+    "object against a fixed gripper" direction as the labels (eq. 3.1 plus 180 degrees)."""
+    f = np.atleast_2d(force_bt)
+    distal = np.array([np.cos(contact_angle), 0.0, np.sin(contact_angle)])
+    lateral = np.array([0.0, 1.0, 0.0])
+    return np.mod(np.arctan2(f @ lateral, f @ distal), 2 * np.pi)
+
+
+# -- the network ----------------------------------------------------------------------------------
+
+
+def build_model(weights: dict[str, np.ndarray]):
+    """The torch port with the checkpoint's weights (TensorFlow layouts converted)."""
+    import torch
+    from torch import nn
+
+    class ChannelLayerNorm(nn.Module):
+        """tf.contrib.layers.layer_norm: normalise over every non-batch axis, then scale and
+        shift per channel (channels are axis 1 here), epsilon 1e-12."""
+
+        def __init__(self, gamma, beta):
+            super().__init__()
+            self.gamma = nn.Parameter(torch.from_numpy(gamma))
+            self.beta = nn.Parameter(torch.from_numpy(beta))
+
+        def forward(self, x):
+            dims = tuple(range(1, x.dim()))
+            mean = x.mean(dim=dims, keepdim=True)
+            var = ((x - mean) ** 2).mean(dim=dims, keepdim=True)
+            shape = (1, -1) + (1,) * (x.dim() - 2)
+            return ((x - mean) / torch.sqrt(var + 1e-12) * self.gamma.view(shape)
+                    + self.beta.view(shape))
+
+    def conv3d(name):
+        k = weights[f"{name}/weights"]  # [k1, k2, k3, in, out]
+        m = nn.Conv3d(k.shape[3], k.shape[4], 2, stride=2)
+        m.weight.data = torch.from_numpy(np.ascontiguousarray(k.transpose(4, 3, 0, 1, 2)))
+        m.bias.data = torch.from_numpy(weights[f"{name}/biases"])
+        return m
+
+    def ln(i):
+        name = "LayerNorm" if i == 0 else f"LayerNorm_{i}"
+        return ChannelLayerNorm(weights[f"{name}/gamma"], weights[f"{name}/beta"])
+
+    def dense(name):
+        k = weights[f"{name}/weights"]
+        m = nn.Linear(k.shape[0], k.shape[1])
+        m.weight.data = torch.from_numpy(np.ascontiguousarray(k.T))
+        m.bias.data = torch.from_numpy(weights[f"{name}/biases"])
+        return m
+
+    class ForceNet(nn.Module):
+        def __init__(self):
+            super().__init__()
+            self.conv_a, self.ln_a = conv3d("Conv"), ln(0)
+            self.conv_b, self.ln_b = conv3d("Conv_1"), ln(1)
+            self.conv2, self.ln2 = conv3d("Conv_2"), ln(2)
+            self.conv3, self.ln3 = conv3d("Conv_3"), ln(3)
+            k = weights["Conv_4/weights"]  # [k1, k2, in, out]
+            self.conv4 = nn.Conv2d(k.shape[2], k.shape[3], 2, stride=2)
+            self.conv4.weight.data = torch.from_numpy(np.ascontiguousarray(
+                k.transpose(3, 2, 0, 1)))
+            self.conv4.bias.data = torch.from_numpy(weights["Conv_4/biases"])
+            self.ln4 = ln(4)
+            self.fc1, self.ln5 = dense("fully_connected"), ln(5)
+            self.fc2, self.ln6 = dense("fully_connected_1"), ln(6)
+            self.fc3 = dense("fully_connected_2")
+
+        def forward(self, electrodes, contact):
+            """(n, 16, 16, 8) grids -> (n, 3) force in newtons, BioTac frame."""
+            a = torch.relu(self.ln_a(self.conv_a(electrodes[:, None])))
+            b = torch.relu(self.ln_b(self.conv_b(contact[:, None])))
+            x = torch.cat([a, b], dim=1)
+            x = torch.relu(self.ln2(self.conv2(x)))
+            x = torch.relu(self.ln3(self.conv3(x)))      # (n, 64, 2, 2, 1)
+            x = torch.relu(self.ln4(self.conv4(x[..., 0])))
+            x = torch.relu(self.ln5(self.fc1(x.flatten(1))))
+            x = torch.relu(self.ln6(self.fc2(x)))
+            return self.fc3(x)
+
+    return ForceNet().eval()
+
+
+def estimate_forces(model, tared: np.ndarray, pdc_tared: np.ndarray | None = None,
+                    pdc_gate: float = 10.0, batch: int = 4096) -> np.ndarray:
+    """(n, 19) tared electrodes -> (n, 3) forces; zero where the tared PDC is at most the gate
+    (the original inference code's rule), when PDC is given."""
+    import torch
+
+    out = []
+    with torch.no_grad():
+        for i in range(0, len(tared), batch):
+            el, cp = voxelise(tared[i: i + batch])
+            out.append(model(torch.from_numpy(el), torch.from_numpy(cp)).numpy())
+    f = np.concatenate(out) if out else np.zeros((0, 3), np.float32)
+    if pdc_tared is not None:
+        f[np.asarray(pdc_tared) <= pdc_gate] = 0.0
+    return f
