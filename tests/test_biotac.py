@@ -103,6 +103,7 @@ def test_outputs_are_12_bit_counts_with_the_driver_layout():
     assert f["electrodes"].dtype == np.int16
     assert 0 <= f["electrodes"].min() and f["electrodes"].max() <= 4095
     assert f["pdc"] > model.sensor.pdc0 + 100  # pressing raises the fluid pressure
+    assert f["electrodes"][6:10].mean() < model.sensor.baseline[6:10].mean() - 300  # counts fall
 
 
 def test_viscoelastic_lag():
@@ -111,7 +112,7 @@ def test_viscoelastic_lag():
     model = BioTacModel(SensorInstance.draw(rng), ANGLES[0], rng, p)
     n = 100
     out = model.frames(np.full(n, 5.0), np.zeros((n, 2)), np.zeros(n), np.ones(n, bool))
-    e7 = out["electrodes"][:, 6].astype(float) - model.sensor.baseline[6]
+    e7 = model.sensor.baseline[6] - out["electrodes"][:, 6].astype(float)  # impedance change
     final = e7[-1]
     assert p.fast_fraction * final * 0.95 < e7[0] < 0.9 * final  # a jump, then a creep
     k63 = np.argmax(e7 - e7[0] > 0.63 * (final - e7[0]))

@@ -6,9 +6,12 @@ slips) to the 19 electrode impedances (12-bit counts), PDC, PAC (22 samples per 
 TAC. docs/biotac-model.md gives every modelling choice and its source.
 
 The electrode impedance rises where the conductive fluid layer over an electrode thins (the skin
-is pressed toward the core) and falls where the skin bulges away. A normal load thins the layer
-under and around the contact; a tangential shift of the skin over the core pushes fluid ahead of
-the shift (the leading side thins) and draws the skin away behind it (the trailing side bulges).
+is pressed toward the core) and falls where the skin bulges away; the raw 12-bit counts move the
+other way (they fall under compression), so impedance change = baseline - raw. A normal load
+thins the layer under and around the contact. When the core moves tangentially against the
+stuck skin, it advances into the skin on its leading side, where the skin is pulled tight and
+the layer thins, and draws away from it on the trailing side, where fluid gathers and the skin
+bulges.
 The response saturates (the layer cannot get thinner than zero, and a bulge is bounded by the
 fluid volume) and lags (the skin is viscoelastic).
 
@@ -143,18 +146,18 @@ def electrode_deformation(
     params: BioTacParams,
     contact_angle: float,
     normal_force: np.ndarray | float,
-    skin_shift_m: np.ndarray,
+    core_shift_m: np.ndarray,
     contact_offset_mm: np.ndarray,
 ) -> np.ndarray:
     """Thinning of the fluid layer over each electrode (mm; negative = bulge), instantaneous.
 
-    Vectorised over frames: ``normal_force`` (n,) N and ``skin_shift_m`` (n, 2), the skin's
-    displacement over the core (lateral, distal) in metres, give (n, 19); scalars and (2,) give
-    (19,). ``contact_offset_mm`` moves the contact on the pad (a regrasp never lands on the same
+    Vectorised over frames: ``normal_force`` (n,) N and ``core_shift_m`` (n, 2), the core's
+    tangential displacement against the stuck skin (lateral, distal) in metres, give (n, 19);
+    scalars and (2,) give (19,). ``contact_offset_mm`` moves the contact on the pad (a regrasp never lands on the same
     spot).
     """
     force = np.atleast_1d(np.asarray(normal_force, dtype=float))
-    shift_mm = np.atleast_2d(np.asarray(skin_shift_m, dtype=float)) * 1000.0
+    shift_mm = np.atleast_2d(np.asarray(core_shift_m, dtype=float)) * 1000.0
     n, lat, dist = contact_frame(contact_angle)
     centre = CONTACT_RADIUS_MM * n + contact_offset_mm[0] * lat + contact_offset_mm[1] * dist
     r = ELECTRODE_POS_MM - centre
@@ -162,11 +165,12 @@ def electrode_deformation(
     facing = np.clip(ELECTRODE_NORMALS @ n, 0.0, None) ** params.facing_power
     loaded = force > 0.0
     f = np.where(loaded, force, 0.0)
-    # normal load: a pressed patch, carried partly along with the skin
+    # normal load: a pressed patch, carried partly along with the skin (which moves against
+    # the core opposite to the core's shift)
     depth = params.indent_max_mm * (1.0 - np.exp(-f / params.indent_force_n))
-    v = u[None, :, :] - params.shift_carry * shift_mm[:, None, :]
+    v = u[None, :, :] + params.shift_carry * shift_mm[:, None, :]
     press = depth[:, None] * np.exp(-(v * v).sum(2) / (2.0 * params.spread_mm**2))
-    # tangential shift: the leading side thins, the trailing side bulges
+    # tangential shift: the core's leading side thins, its trailing side bulges
     engage = 1.0 - np.exp(-f / params.shear_force_scale_n)
     along = shift_mm @ u.T / params.shear_spread_mm
     shear = params.shear_gain * engage[:, None] * along * np.exp(
@@ -201,9 +205,9 @@ class BioTacModel:
         self.slow_pdc = 0.0
         self.drift = np.zeros(N_ELECTRODES)
 
-    def frames(self, normal_force: np.ndarray, skin_shift_m: np.ndarray,
+    def frames(self, normal_force: np.ndarray, core_shift_m: np.ndarray,
                slip_speed: np.ndarray, in_contact: np.ndarray) -> dict[str, np.ndarray]:
-        """Consecutive 100 Hz samples at once: (n,) inputs (``skin_shift_m`` (n, 2)) give
+        """Consecutive 100 Hz samples at once: (n,) inputs (``core_shift_m`` (n, 2)) give
         electrodes (n, 19), pdc (n,), pac (n, 22), tdc (n,), tac (n,) as int16 counts."""
         p, s = self.p, self.sensor
         contact = np.asarray(in_contact, dtype=bool)
@@ -211,7 +215,7 @@ class BioTacModel:
         slip = np.where(contact, np.asarray(slip_speed, dtype=float), 0.0)
         n = len(force)
         deform = electrode_deformation(p, self.contact_angle, force,
-                                       np.asarray(skin_shift_m, dtype=float).reshape(n, 2),
+                                       np.asarray(core_shift_m, dtype=float).reshape(n, 2),
                                        s.contact_offset_mm)
         inst = impedance_change(p, deform) * s.gain
         pressure = force / p.pdc_area_m2 / p.pdc_pa_per_count
@@ -230,7 +234,10 @@ class BioTacModel:
         steps = self.rng.normal(0.0, p.drift_std_per_s * math.sqrt(FRAME_S), (n, N_ELECTRODES))
         drift = self.drift + np.cumsum(steps, axis=0)
         self.drift = drift[-1]
-        e = s.baseline + drift + change + self.rng.normal(0.0, p.noise_std, (n, N_ELECTRODES))
+        # raw counts fall as the impedance rises: a BioTac's electrodes rest at 2,000-3,300
+        # counts and drop toward a few hundred under load (biotac.md 3: raw values span about
+        # 260-3,470), so the impedance change is baseline - raw
+        e = s.baseline + drift - change + self.rng.normal(0.0, p.noise_std, (n, N_ELECTRODES))
         pdc = (s.pdc0 + p.fast_fraction * pdc_inst + (1 - p.fast_fraction) * slow_pdc
                + self.rng.normal(0.0, p.pdc_noise_std, n))
         burst = p.pac_counts_per_mm_s * slip * 1000.0
@@ -245,10 +252,10 @@ class BioTacModel:
         return {"electrodes": counts(e), "pdc": counts(pdc), "pac": counts(pac),
                 "tdc": counts(tdc), "tac": counts(tac)}
 
-    def frame(self, normal_force: float, skin_shift_m: np.ndarray, slip_speed: float,
+    def frame(self, normal_force: float, core_shift_m: np.ndarray, slip_speed: float,
               in_contact: bool = True) -> dict[str, np.ndarray | int]:
         """One 100 Hz sample (a real-time stream): electrodes (19,), pdc, pac (22,), tdc, tac."""
-        out = self.frames(np.array([normal_force]), np.asarray(skin_shift_m).reshape(1, 2),
+        out = self.frames(np.array([normal_force]), np.asarray(core_shift_m).reshape(1, 2),
                           np.array([slip_speed]), np.array([in_contact]))
         return {"electrodes": out["electrodes"][0], "pdc": int(out["pdc"][0]),
                 "pac": out["pac"][0], "tdc": int(out["tdc"][0]), "tac": int(out["tac"][0])}

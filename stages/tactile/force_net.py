@@ -6,9 +6,12 @@ in the .data file) in plain Python, no TensorFlow; the network with the checkpoi
 mapped in; its preprocessing from tared electrode values (the electrode voxel grid, the contact
 point estimate and its one-hot grid, the PDC gate). Facts: ../shared/facts/icra19-force-net.md.
 
-Tare sign: the original and our logs both use raw minus the no-contact baseline, so pressing
-(impedance up) gives positive tared values; tactile.baseline's changes can be fed as they are
-(they are taken against the stable grasp, not against no contact: see docs/tactile-prep.md).
+Tare sign: the network takes raw counts minus the no-contact baseline, as the original code
+tares; raw counts fall under compression, so a press gives negative tared values, and the
+network's force (like Lin et al.'s normal estimate -sum(e_i n_i)) points out of the pad, toward
+the object: it is the force the fingertip applies. Our own pipeline's electrode changes are the
+other sign (baseline - raw, the impedance change, positive under compression) and are taken
+against the stable grasp, so the benchmark tares the raw counts itself.
 """
 
 from __future__ import annotations
@@ -258,9 +261,10 @@ def in_plane_angle(force_bt: np.ndarray, contact_angle: float) -> np.ndarray:
 
     With the finger axis at ``contact_angle`` to the face, the plane is spanned by the distal
     direction (cos a, 0, sin a) and the lateral axis (0, 1, 0) of the sensor frame, and the
-    contact normal is (sin a, 0, -cos a) (stages/tactile/biotac.py). The network estimates the
-    force the object applies to the fingertip, which opposes the gripper's motion: the same
-    "object against a fixed gripper" direction as the labels (eq. 3.1 plus 180 degrees)."""
+    contact normal is (sin a, 0, -cos a) (stages/tactile/biotac.py). This is the direction of
+    the force itself; the network's force is the one the fingertip applies to the object, so
+    it points along the gripper's motion and the label (the object against a fixed gripper) is
+    this angle plus 180 degrees."""
     f = np.atleast_2d(force_bt)
     distal = np.array([np.cos(contact_angle), 0.0, np.sin(contact_angle)])
     lateral = np.array([0.0, 1.0, 0.0])

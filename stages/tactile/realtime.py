@@ -66,7 +66,7 @@ class DirectionEstimator:
             if len(self.base) >= self.baseline_frames:
                 self.baseline = np.mean(self.base, axis=0)
             return Estimate(time_ns, False, None, None, False, _ms(t0))
-        change = e - self.baseline
+        change = self.baseline - e  # impedance change: raw counts fall under compression
         self.history.append(change)
         # the electrode derivatives summed over the last 100 ms, over the whole pad: the
         # total absolute change of the 19 electrodes since 100 ms ago (noise alone: ~110)

@@ -338,9 +338,10 @@ class Testbed:
                 bt_t.append(k1 * dt)
                 for i in (0, 1):
                     sx, sz = skins[i].shift
-                    # skin over the core = -(core - anchor); sensor 1's lateral axis is world
-                    # +z, sensor 2's is world -z (they face each other); distal is world +x
-                    bt_in[i].append((normal[i], -sz if i == 0 else sz, -sx, skins[i].slip_speed))
+                    # the core's shift against the stuck skin (core - anchor) in each sensor's
+                    # frame: sensor 1's lateral axis is world +z, sensor 2's world -z (they face
+                    # each other); distal is world +x for both
+                    bt_in[i].append((normal[i], sz if i == 0 else -sz, sx, skins[i].slip_speed))
         wrench_arr = np.array(wrench) + ft_noise[: len(wrench)]
         max_force = float(np.abs(wrench_arr[:, :3]).max())
         if not np.isfinite(wrench_arr).all() or max_force > 200.0:

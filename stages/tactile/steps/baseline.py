@@ -57,7 +57,9 @@ def baseline(ctx) -> None:
         base_pdc, _ = baseline_stats(pdc[a:z][m])
         base_wr, _ = baseline_stats(wr[a:z][m])
         sel = (t >= p0 - lead_ns) & (t <= int(rows["t_release"][r]))
-        out["el"].append(subtract_baseline(el[a:z][sel], base_el))
+        # electrodes: the impedance change, baseline - raw (raw counts fall under compression),
+        # so compression is positive as in the dissertation's images; PDC and wrench: raw - base
+        out["el"].append(-subtract_baseline(el[a:z][sel], base_el))
         out["pdc"].append(subtract_baseline(pdc[a:z][sel], base_pdc))
         out["wr"].append(subtract_baseline(wr[a:z][sel], base_wr))
         out["t"].append(((t[sel] - p0) / 1e9).astype(np.float32))

@@ -1,0 +1,132 @@
+"""``tactile.force_benchmark@ch3``: the ICRA 2019 force network on our test frames (Figure 3.5).
+
+For exactly the frames of tactile.images (same trials, same 41 steps, same folds), the tared
+electrodes of the instrumented face's BioTac go through the pretrained network; its 3-D force
+is projected into the contact plane (stages/tactile/force_net.py, 30 degree contact angle) and
+its direction compared with the labels, as our CNN's is. Tare: the network was trained on raw
+minus the no-contact baseline, so the tare here is the mean of the first frames after the
+``grasp`` event, while the fingers are still open (not the stable-grasp baseline the CNN uses).
+
+The checkpoint is a raw input (param tactile.force_benchmark.checkpoint; README: where to get
+it). When it is absent the stage says so in its log and metrics and writes empty tables; it
+never fails for that. A checkpoint that is present but corrupt is an error.
+Outputs: by_direction.parquet and error_rate_curve.parquet (benchmark and our CNN, per fold
+and over all folds), predictions.parquet (per frame: the force and its in-plane angle).
+"""
+
+from __future__ import annotations
+
+from pipeline import MFMError, stage
+
+
+@stage("tactile.force_benchmark", foreach=["ch3"],
+       inputs=["tactile.trials@{item}", "tactile.images@{item}", "tactile.cnn@{item}"],
+       params=["tactile.force_benchmark", "tactile.protocol.{item}.contact_angle_deg"],
+       deps=["param:tactile.force_benchmark.checkpoint"],
+       outputs=["by_direction.parquet", "error_rate_curve.parquet", "predictions.parquet"])
+def force_benchmark(ctx) -> None:
+    """Run the pretrained ICRA 2019 network on the test frames and compare directions."""
+    import math
+
+    import numpy as np
+
+    from stages.tactile.cnn import angle_error_deg, error_rate_at, to_angle
+    from stages.tactile.force_net import (
+        CheckpointError,
+        build_model,
+        estimate_forces,
+        in_plane_angle,
+        read_checkpoint,
+    )
+    from stages.tactile.steps.io import load, read_table, write_table
+
+    P = ctx.item
+    b = ctx.params.table("tactile.force_benchmark")
+    ckpt = ctx.deps[b["checkpoint"]]
+    source = "https://github.com/balakumar-s/biotac_force_net (tf_models/icra19/momentum/" \
+             "checkpoints, BSD licence)"
+    if not (ckpt / "model.ckpt.index").exists():
+        msg = (f"no ICRA 2019 checkpoint in {ckpt}: the pretrained benchmark is skipped; "
+               f"get model.ckpt.index and model.ckpt.data-00000-of-00001 from {source}")
+        ctx.log.warning(msg)
+        for name in ("by_direction", "error_rate_curve", "predictions"):
+            write_table(ctx.out / f"{name}.parquet", {"model": np.array([], dtype=str)})
+        ctx.metrics({"pretrained": "missing", "note": msg})
+        return
+    try:
+        model = build_model(read_checkpoint(ckpt))
+    except CheckpointError as e:
+        raise MFMError(f"tactile.force_benchmark@{P}: {e}") from None
+    tr = ctx.input(f"tactile.trials@{P}")
+    rows = read_table(tr / "trials.parquet")
+    el, pdc, t_ns, trow = load(tr, "electrodes", "pdc", "time_ns", "trial_row")
+    idx = read_table(ctx.input(f"tactile.images@{P}", "index.parquet"))
+    sel = idx["sensor"] == 0
+    steps = int(idx["step"].max()) + 1
+    key = {(f, int(t)): i for i, (f, t) in enumerate(zip(rows["session_file"], rows["trial_id"],
+                                                         strict=True))}
+    starts = np.searchsorted(trow, np.arange(len(rows["trial_id"]) + 1))
+    n_tare = int(b["tare_frames"])
+    tared, pdc_t = [], []
+    trials = list(dict.fromkeys(zip(idx["session_file"][sel], idx["trial_id"][sel])))
+    for f, tid in trials:
+        r = key[(f, int(tid))]
+        a, z = starts[r], starts[r + 1]
+        tare = el[a:a + n_tare, 0].astype(np.float64).mean(axis=0)
+        tare_p = pdc[a:a + n_tare, 0].astype(np.float64).mean()
+        end = a + int(np.searchsorted(t_ns[a:z], rows["t_perturbation_end"][r], side="right"))
+        if end - a < steps:
+            raise MFMError(f"tactile.force_benchmark@{P}: {f} trial {tid}: fewer than {steps} "
+                           f"frames before the perturbation's end")
+        tared.append(el[end - steps:end, 0] - tare)
+        pdc_t.append(pdc[end - steps:end, 0] - tare_p)
+    tared = np.concatenate(tared).astype(np.float32)
+    pdc_t = np.concatenate(pdc_t)
+    force = estimate_forces(model, tared, pdc_t, float(b["pdc_gate"]))
+    contact = math.radians(ctx.params[f"tactile.protocol.{P}.contact_angle_deg"])
+    # the network's force is the fingertip's on the object (along the gripper's motion): the
+    # label convention (object against a fixed gripper) is the opposite direction
+    angle = np.mod(in_plane_angle(force, contact) + math.pi, 2 * math.pi)
+    label = idx["label_angle"][sel]
+    fold = idx["fold"][sel]
+    err_b = np.abs(angle_error_deg(angle, label))
+    cnn = read_table(ctx.input(f"tactile.cnn@{P}", "predictions.parquet"))
+    err_c = np.abs(angle_error_deg(to_angle(np.stack([cnn["sin"], cnn["cos"]], axis=1)),
+                                   cnn["label_angle"]))
+    us = np.arange(0.0, 180.0 + 1e-9, float(b["curve_step_deg"]))
+    curve = {"model": [], "fold": [], "u_deg": [], "error_rate": []}
+    by_dir = {"model": [], "fold": [], "direction_deg": [], "mean_abs_error_deg": []}
+    for name, err, lab, fo in (("icra19", err_b, label, fold),
+                               ("cnn", err_c, cnn["label_angle"], cnn["fold"])):
+        bins = (np.degrees(lab) // 10).astype(int) % 36
+        for f in [*sorted(set(fo.tolist())), -1]:
+            m = fo == f if f >= 0 else np.ones(len(err), bool)
+            curve["model"] += [name] * len(us)
+            curve["fold"] += [f] * len(us)
+            curve["u_deg"] += us.tolist()
+            curve["error_rate"] += error_rate_at(err[m], us).tolist()
+            for k in range(36):
+                mb = m & (bins == k)
+                by_dir["model"].append(name)
+                by_dir["fold"].append(f)
+                by_dir["direction_deg"].append(k * 10 + 5)
+                by_dir["mean_abs_error_deg"].append(float(err[mb].mean()) if mb.any()
+                                                    else float("nan"))
+    write_table(ctx.out / "error_rate_curve.parquet", curve)
+    write_table(ctx.out / "by_direction.parquet", by_dir)
+    write_table(ctx.out / "predictions.parquet", {
+        "model": np.full(len(angle), "icra19"), "fold": fold,
+        "trial_id": idx["trial_id"][sel], "session_file": idx["session_file"][sel],
+        "step": idx["step"][sel], "label_angle": label, "fx": force[:, 0], "fy": force[:, 1],
+        "fz": force[:, 2], "in_plane_angle": angle, "abs_error_deg": err_b})
+    proximal = (np.degrees(label) >= 125) & (np.degrees(label) <= 235)
+    ctx.metrics({
+        "pretrained": "used", "frames": int(len(angle)),
+        "median_error_deg_icra19": float(np.median(err_b)),
+        "median_error_deg_cnn": float(np.median(err_c)),
+        "mean_error_deg_icra19_proximal_125_235": float(err_b[proximal].mean())
+        if proximal.any() else float("nan"),
+        "gated_frames": int((np.abs(force).sum(axis=1) == 0).sum()),
+        "error_rate_icra19_at": {f"u{u:g}": float(error_rate_at(err_b, u)[0])
+                                 for u in (5.0, 10.0, 15.0)},
+    })
