@@ -153,8 +153,8 @@ def electrode_deformation(
 
     Vectorised over frames: ``normal_force`` (n,) N and ``core_shift_m`` (n, 2), the core's
     tangential displacement against the stuck skin (lateral, distal) in metres, give (n, 19);
-    scalars and (2,) give (19,). ``contact_offset_mm`` moves the contact on the pad (a regrasp never lands on the same
-    spot).
+    scalars and (2,) give (19,). ``contact_offset_mm`` moves the contact on the pad (a regrasp
+    never lands on the same spot).
     """
     force = np.atleast_1d(np.asarray(normal_force, dtype=float))
     shift_mm = np.atleast_2d(np.asarray(core_shift_m, dtype=float)) * 1000.0

@@ -68,7 +68,8 @@ def force_benchmark(ctx) -> None:
     starts = np.searchsorted(trow, np.arange(len(rows["trial_id"]) + 1))
     n_tare = int(b["tare_frames"])
     tared, pdc_t = [], []
-    trials = list(dict.fromkeys(zip(idx["session_file"][sel], idx["trial_id"][sel])))
+    trials = list(dict.fromkeys(zip(idx["session_file"][sel], idx["trial_id"][sel],
+                                    strict=True)))
     for f, tid in trials:
         r = key[(f, int(tid))]
         a, z = starts[r], starts[r + 1]

@@ -1,0 +1,1 @@
+"""Tension-driven manipulation of deformable linear objects (Chapter 4)."""

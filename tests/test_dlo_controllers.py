@@ -1,0 +1,135 @@
+"""Chapter 4's controllers and analysis against analytic cases and textbook systems."""
+
+import math
+
+import numpy as np
+import pytest
+
+from stages.dlo.analysis import force_magnitude_error, offset_angle_deg, rise_time_95
+from stages.dlo.controllers import (
+    FTController,
+    FVTController,
+    dls_joint_velocity,
+    ft_cone_reference,
+    fvt_circle_velocity,
+    velocity_profile,
+)
+from stages.dlo.stability import circle_criterion, loop_transfer, pi, pid
+
+
+def test_ft_on_a_linear_spring_converges_to_the_reference_force():
+    """A DLO as a spring of stiffness k from p at the origin, slack below length L."""
+    k, length, dt = 300.0, 0.5, 0.002
+    ctrl = FTController(kp=0.02, kd=0.0005, dt=dt)
+    x = np.array([0.3, 0.2, 0.1])
+    p = np.zeros(3)
+    f_star = 12.5 * np.array([-0.6, -0.8, 0.0])  # pull toward p along (-0.6, -0.8, 0)
+    for _ in range(20000):  # 40 s: the lateral stiffness of a taut string is only T / L
+        d = x - p
+        stretch = np.linalg.norm(d) - length
+        f = -k * max(stretch, 0.0) * d / np.linalg.norm(d)
+        x = x + ctrl.step(f_star, f) * dt
+    d = x - p
+    f = -k * max(np.linalg.norm(d) - length, 0.0) * d / np.linalg.norm(d)
+    np.testing.assert_allclose(f, f_star, atol=0.05)
+
+
+def test_fvt_with_a_slack_dlo_moves_along_minus_f_hat():
+    ctrl = FVTController(kp=0.5, kd=0.0, slack_force=0.5)
+    f = np.array([0.1, -0.2, 0.05])
+    u = ctrl.step(12.5, np.array([0.0, 0.0, 0.04]), f)
+    np.testing.assert_allclose(u / np.linalg.norm(u), -f / np.linalg.norm(f))
+    assert np.linalg.norm(u) == pytest.approx(0.04)
+
+
+def test_fvt_with_zero_force_error_follows_the_desired_direction():
+    ctrl = FVTController(kp=0.5, kd=0.1)
+    xd = np.array([0.03, 0.0, 0.04])
+    f = 12.5 * np.array([0.0, 1.0, 0.0])
+    u = ctrl.step(12.5, xd, f)
+    np.testing.assert_allclose(u, xd, atol=1e-12)
+    assert ctrl.internals["angle_desired_command_deg"] == pytest.approx(0.0, abs=1e-6)
+    assert ctrl.internals["angle_force_command_deg"] == pytest.approx(90.0)
+
+
+def test_velocity_limit():
+    ctrl = FTController(kp=10.0, kd=0.0, v_max=0.2)
+    assert np.linalg.norm(ctrl.step(np.array([50.0, 0, 0]), np.zeros(3))) == pytest.approx(0.2)
+
+
+def test_reference_generators():
+    t = np.linspace(0, 30, 15001)
+    f = ft_cone_reference(12.5, 0.5, math.radians(20), math.radians(8), t)
+    np.testing.assert_allclose(np.linalg.norm(f, axis=1), 12.5)
+    v = fvt_circle_velocity(0.04, math.radians(8), t)
+    np.testing.assert_allclose(np.linalg.norm(v, axis=1), 0.04)
+    assert v[0] == pytest.approx([0.04, 0, 0])
+
+
+def test_algorithm_1_returns_the_tangents_of_a_known_curve():
+    # a demonstrated circle of radius 0.2 m, traversed unevenly, with a little hand noise
+    rng = np.random.default_rng(0)
+    t = np.linspace(0, 20, 4001)
+    phase = 2 * math.pi * (t / 20 + 0.05 * np.sin(2 * math.pi * t / 20))
+    poses = 0.2 * np.stack([np.cos(phase), np.sin(phase), np.zeros_like(t)], axis=1)
+    poses += rng.normal(0, 1e-4, poses.shape)
+    v = velocity_profile(poses, t, t_sub=0.05, control_hz=500, window=9, speed=0.16, gamma=1.0)
+    np.testing.assert_allclose(np.linalg.norm(v, axis=1), 0.16, rtol=1e-9)
+    # at constant speed the profile's time is arc length, and it spans one turn: at sample k
+    # it should point along the circle's tangent at angle 2 pi k / n
+    ang = 2 * math.pi * np.arange(len(v)) / (len(v) - 1)
+    tangent = np.stack([-np.sin(ang), np.cos(ang), np.zeros_like(ang)], axis=1)
+    inner = slice(len(v) // 10, -len(v) // 10)
+    cosines = (v[inner] / 0.16 * tangent[inner]).sum(axis=1)
+    err = np.degrees(np.arccos(np.clip(cosines, -1, 1)))
+    assert np.median(err) < 2.0 and err.max() < 4.0
+    longer = velocity_profile(poses, t, 0.05, 500, 9, 0.16, gamma=2.5)
+    assert len(longer) == pytest.approx(2.5 * len(v), rel=0.01)
+
+
+def test_dls_inverse_and_inverse_condition_number():
+    rng = np.random.default_rng(1)
+    j = rng.normal(size=(6, 7))
+    v = np.array([0.01, -0.02, 0.03])
+    qd, icn = dls_joint_velocity(j, v, np.zeros(3), damping=1e-6)
+    np.testing.assert_allclose(j @ qd, np.concatenate([v, np.zeros(3)]), atol=1e-8)
+    s = np.linalg.svd(j[:3], compute_uv=False)
+    assert icn == pytest.approx(s[-1] / s[0])
+
+
+def test_rise_time_and_errors_on_synthetic_signals():
+    t = np.arange(0, 5, 0.002)
+    tau = 0.2
+    f = np.where(t < 1.0, 2.0, 12.5 - 10.5 * np.exp(-(t - 1.0) / tau))
+    # 95 % of a first-order step: -tau ln(0.05)
+    assert rise_time_95(t, f, 12.5, 1.0) == pytest.approx(-tau * math.log(0.05), abs=0.003)
+    assert rise_time_95(t, np.full_like(t, 2.0), 12.5, 1.0) != rise_time_95(t, f, 12.5, 1.0)
+    vec = np.array([[3.0, 4.0, 0.0], [0.0, 0.0, 12.5]])
+    np.testing.assert_allclose(force_magnitude_error(vec, 5.0), [0.0, 7.5])
+    np.testing.assert_allclose(offset_angle_deg(np.array([[1.0, 1.0, 0]]),
+                                                np.array([[1.0, 0, 0]])), [45.0])
+
+
+def test_circle_criterion_on_textbook_systems():
+    # H = 1/(s + 1): Re H > 0 everywhere: stable for any sector
+    assert circle_criterion(np.array([1.0]), np.array([1.0, 1.0]), 1e6)["stable"]
+    # H = 1/(s (s + 1)): Re H = -1/(1 + w^2) -> -1 as w -> 0: stable for k_max < 1 only
+    num, den = np.array([1.0]), np.array([1.0, 1.0, 0.0])
+    w = np.logspace(-4, 3, 5000)
+    assert circle_criterion(num, den, 0.9, w)["stable"]
+    assert not circle_criterion(num, den, 1.1, w)["stable"]
+
+
+def test_loop_transfer_equals_eq_4_11_evaluated_directly():
+    km, j, b = 0.8, 0.02, 0.3
+    cv, cf = pi(5.0, 2.0), pid(0.3, 0.7, 0.05)
+    num, den = loop_transfer(km, j, b, cv, cf)
+    for w in (0.01, 0.7, 3.0, 90.0):
+        s = 1j * w
+        c_v = 5.0 + 2.0 / s
+        c_f = 0.3 + 0.7 / s + 0.05 * s
+        direct = (km * c_v * c_f + 1) / ((j * s + b) + km * c_v) / s
+        assert np.polyval(num, s) / np.polyval(den, s) == pytest.approx(direct, rel=1e-12)
+    # a PID force compensator adds -ki/w^2 to Re H: no sector bound survives at low frequency
+    r = circle_criterion(num, den, 1.0, np.logspace(-4, 2, 2000))
+    assert not r["stable"] and r["at_w"] < 1e-3
