@@ -25,7 +25,6 @@ from typing import TYPE_CHECKING, Any
 if TYPE_CHECKING:
     import ast
 
-CHUNK = 1 << 20
 ENGINE_DIR = Path(__file__).resolve().parent
 
 
@@ -130,12 +129,6 @@ class StatCache:
                 self._store(key, st, started, digest)
                 out[key] = (digest, st.st_size)
         return out
-
-    def forget(self, prefix: str) -> None:
-        prefix = os.path.abspath(prefix)
-        for k in [k for k in self.entries if k == prefix or k.startswith(prefix + os.sep)]:
-            del self.entries[k]
-            self.dirty = True
 
 
 def scan(folder: str | os.PathLike[str]) -> dict[str, os.stat_result]:

@@ -683,8 +683,4 @@ def _child_main(conn: Any, spec: dict[str, Any]) -> None:
         os._exit(1)
 
 
-def fresh_engine(root: Path, **kw: Any) -> Engine:
-    return Engine(Layout.at(root), **kw)
-
-
-__all__ = ["Engine", "Decision", "Outcome", "RunReport", "build_graph", "fresh_engine"]
+__all__ = ["Engine", "Decision", "Outcome", "RunReport", "build_graph"]

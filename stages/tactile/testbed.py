@@ -28,6 +28,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from stages.sim.wam import LIMITS as WAM_LIMITS
 from stages.sim.wam import wam_urdf
 from stages.tactile.biotac import BioTacModel, SensorInstance
 from stages.tactile.skin import SkinContact, SkinParams
@@ -227,8 +228,8 @@ class Testbed:
         quat = _quat_from_matrix(rot)
         rest = [0.0, 0.55, 0.0, 2.1, 0.0, -1.1, 0.0]
         pc = {"physicsClientId": self.cid}
-        lower = [lo for lo, _ in _limits()] + [-0.01, -0.01]
-        upper = [hi for _, hi in _limits()] + [0.04, 0.04]
+        lower = [lo for lo, _ in WAM_LIMITS] + [-0.01, -0.01]
+        upper = [hi for _, hi in WAM_LIMITS] + [0.04, 0.04]
         for j, q in zip(self.arm_joints, rest, strict=True):
             p.resetJointState(self.arm, j, q, **pc)
         q = None
@@ -424,9 +425,3 @@ def _quat_from_matrix(m: np.ndarray) -> list[float]:
     q[k] = (m[k, i] + m[i, k]) / s
     q[3] = (m[k, j] - m[j, k]) / s
     return q
-
-
-def _limits():
-    from stages.sim.wam import LIMITS
-
-    return LIMITS
