@@ -289,12 +289,9 @@ def build_model(weights: dict[str, np.ndarray]):
             self.beta = nn.Parameter(torch.from_numpy(beta))
 
         def forward(self, x):
-            dims = tuple(range(1, x.dim()))
-            mean = x.mean(dim=dims, keepdim=True)
-            var = ((x - mean) ** 2).mean(dim=dims, keepdim=True)
             shape = (1, -1) + (1,) * (x.dim() - 2)
-            return ((x - mean) / torch.sqrt(var + 1e-12) * self.gamma.view(shape)
-                    + self.beta.view(shape))
+            normed = torch.nn.functional.layer_norm(x, x.shape[1:], eps=1e-12)
+            return normed * self.gamma.view(shape) + self.beta.view(shape)
 
     def conv3d(name):
         k = weights[f"{name}/weights"]  # [k1, k2, k3, in, out]
