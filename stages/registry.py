@@ -10,6 +10,7 @@ import stages.tactile.steps.baseline  # noqa: F401
 import stages.tactile.steps.cnn  # noqa: F401
 import stages.tactile.steps.evaluate  # noqa: F401
 import stages.tactile.steps.force_benchmark  # noqa: F401
+import stages.tactile.steps.force_retrain  # noqa: F401
 import stages.tactile.steps.hmm  # noqa: F401
 import stages.tactile.steps.hmm_features  # noqa: F401
 import stages.tactile.steps.images  # noqa: F401

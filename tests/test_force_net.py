@@ -7,7 +7,7 @@ import pytest
 from conftest import SHARED
 
 REF = SHARED / "reference" / "icra19"
-pytestmark = pytest.mark.skipif(not (REF / "model.ckpt.index").exists(),
+needs_ckpt = pytest.mark.skipif(not (REF / "model.ckpt.index").exists(),
                                 reason="the reference checkpoint is not in ../shared")
 
 SHAPES = {  # ../shared/facts/icra19-force-net.md
@@ -28,12 +28,14 @@ def weights():
     return read_checkpoint(REF)
 
 
+@needs_ckpt
 def test_reader_returns_every_variable_with_its_shape(weights):
     for name, shape in SHAPES.items():
         assert weights[name].shape == shape and weights[name].dtype == np.float32
     assert all(np.isfinite(v).all() for v in weights.values())
 
 
+@needs_ckpt
 def test_port_reproduces_the_reference_forces(weights):
     from stages.tactile.force_net import (
         ELECTRODE_VOXELS,
@@ -55,6 +57,7 @@ def test_port_reproduces_the_reference_forces(weights):
     assert np.abs(force - ref["force_N"]).max() <= 1e-4 * scale
 
 
+@needs_ckpt
 def test_pdc_gate_zeroes_forces(weights):
     from stages.tactile.force_net import build_model, estimate_forces
 
@@ -72,6 +75,7 @@ def copy_ckpt(tmp_path):
     return d
 
 
+@needs_ckpt
 def test_truncated_data_file_is_rejected(tmp_path):
     from stages.tactile.force_net import CheckpointError, read_checkpoint
 
@@ -82,6 +86,7 @@ def test_truncated_data_file_is_rejected(tmp_path):
         read_checkpoint(d)
 
 
+@needs_ckpt
 def test_corrupted_files_are_rejected(tmp_path):
     from stages.tactile.force_net import CheckpointError, read_checkpoint
 
@@ -121,3 +126,38 @@ def test_projection_of_a_known_force():
     assert in_plane_angle(f, a)[0] == pytest.approx(math.atan2(1.0, 2.0))
     f = -1.0 * distal - 1.0 * lateral + 3.0 * normal
     assert in_plane_angle(f, a)[0] == pytest.approx(math.radians(225.0))
+
+
+def test_retrained_variant_learns_the_simulated_sensor():
+    """Not skipped without the checkpoint: the retrained variant needs nothing downloaded."""
+    import torch
+
+    from stages.tactile.force_data import export_weights, random_weights, simulate, train
+    from stages.tactile.force_net import build_model, estimate_forces
+
+    torch.manual_seed(0)
+    data = simulate(1500, np.random.default_rng(0))
+    held = simulate(300, np.random.default_rng(1))
+
+    def median_angle(model):
+        p = estimate_forces(model, held["tared"])
+        cos = (p * held["force"]).sum(1) / np.maximum(
+            np.linalg.norm(p, axis=1) * np.linalg.norm(held["force"], axis=1), 1e-12)
+        return float(np.degrees(np.median(np.arccos(np.clip(cos, -1, 1)))))
+
+    model = build_model(random_weights(np.random.default_rng(2)))
+    before = median_angle(model)
+    g = torch.Generator()
+    g.manual_seed(0)
+    losses = train(model, data, 2, 128, 1e-3, g)
+    assert losses[-1] < losses[0] and median_angle(model) < 0.5 * before
+    again = build_model(export_weights(model))
+    np.testing.assert_array_equal(estimate_forces(again, held["tared"]),
+                                  estimate_forces(model, held["tared"]))
+    # the labels follow the network's convention: a pure press points out of the pad
+    from stages.tactile.biotac import contact_frame
+
+    i = np.argmin(np.linalg.norm(np.cross(data["force"], data["normal"]), axis=1))
+    assert data["force"][i] @ data["normal"][i] > 0
+    assert np.allclose(data["normal"][i], contact_frame(np.arccos(-data["normal"][i][2]))[0],
+                       atol=1e-6)

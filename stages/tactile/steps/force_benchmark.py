@@ -8,10 +8,11 @@ minus the no-contact baseline, so the tare here is the mean of the first frames 
 ``grasp`` event, while the fingers are still open (not the stable-grasp baseline the CNN uses).
 
 The checkpoint is a raw input (param tactile.force_benchmark.checkpoint; README: where to get
-it). When it is absent the stage says so in its log and metrics and writes empty tables; it
-never fails for that. A checkpoint that is present but corrupt is an error.
-Outputs: by_direction.parquet and error_rate_curve.parquet (benchmark and our CNN, per fold
-and over all folds), predictions.parquet (per frame: the force and its in-plane angle).
+it). When it is absent the stage says so in its log and metrics and runs the retrained variant
+(tactile.force_retrain) alone; it never fails for that. A checkpoint that is present but
+corrupt is an error. Outputs: by_direction.parquet and error_rate_curve.parquet (models
+"icra19", "retrained" and our "cnn", per fold and over all folds), predictions.parquet (per
+frame and network: the force and its in-plane angle).
 """
 
 from __future__ import annotations
@@ -20,7 +21,8 @@ from pipeline import MFMError, stage
 
 
 @stage("tactile.force_benchmark", foreach=["ch3"],
-       inputs=["tactile.trials@{item}", "tactile.images@{item}", "tactile.cnn@{item}"],
+       inputs=["tactile.trials@{item}", "tactile.images@{item}", "tactile.cnn@{item}",
+               "tactile.force_retrain"],
        params=["tactile.force_benchmark", "tactile.protocol.{item}.contact_angle_deg"],
        deps=["param:tactile.force_benchmark.checkpoint"],
        outputs=["by_direction.parquet", "error_rate_curve.parquet", "predictions.parquet"])
@@ -45,18 +47,20 @@ def force_benchmark(ctx) -> None:
     ckpt = ctx.deps[b["checkpoint"]]
     source = "https://github.com/balakumar-s/biotac_force_net (tf_models/icra19/momentum/" \
              "checkpoints, BSD licence)"
-    if not (ckpt / "model.ckpt.index").exists():
-        msg = (f"no ICRA 2019 checkpoint in {ckpt}: the pretrained benchmark is skipped; "
-               f"get model.ckpt.index and model.ckpt.data-00000-of-00001 from {source}")
-        ctx.log.warning(msg)
-        for name in ("by_direction", "error_rate_curve", "predictions"):
-            write_table(ctx.out / f"{name}.parquet", {"model": np.array([], dtype=str)})
-        ctx.metrics({"pretrained": "missing", "note": msg})
-        return
-    try:
-        model = build_model(read_checkpoint(ckpt))
-    except CheckpointError as e:
-        raise MFMError(f"tactile.force_benchmark@{P}: {e}") from None
+    from safetensors.numpy import load_file
+
+    models = {"retrained": build_model(load_file(str(ctx.input(
+        "tactile.force_retrain", "models/retrained.safetensors"))))}
+    note = None
+    if (ckpt / "model.ckpt.index").exists():
+        try:
+            models = {"icra19": build_model(read_checkpoint(ckpt)), **models}
+        except CheckpointError as e:
+            raise MFMError(f"tactile.force_benchmark@{P}: {e}") from None
+    else:
+        note = (f"no ICRA 2019 checkpoint in {ckpt}: only the retrained variant runs; get "
+                f"model.ckpt.index and model.ckpt.data-00000-of-00001 from {source}")
+        ctx.log.warning(note)
     tr = ctx.input(f"tactile.trials@{P}")
     rows = read_table(tr / "trials.parquet")
     el, pdc, t_ns, trow = load(tr, "electrodes", "pdc", "time_ns", "trial_row")
@@ -83,22 +87,41 @@ def force_benchmark(ctx) -> None:
         pdc_t.append(pdc[end - steps:end, 0] - tare_p)
     tared = np.concatenate(tared).astype(np.float32)
     pdc_t = np.concatenate(pdc_t)
-    force = estimate_forces(model, tared, pdc_t, float(b["pdc_gate"]))
     contact = math.radians(ctx.params[f"tactile.protocol.{P}.contact_angle_deg"])
-    # the network's force is the fingertip's on the object (along the gripper's motion): the
-    # label convention (object against a fixed gripper) is the opposite direction
-    angle = np.mod(in_plane_angle(force, contact) + math.pi, 2 * math.pi)
     label = idx["label_angle"][sel]
     fold = idx["fold"][sel]
-    err_b = np.abs(angle_error_deg(angle, label))
     cnn = read_table(ctx.input(f"tactile.cnn@{P}", "predictions.parquet"))
     err_c = np.abs(angle_error_deg(to_angle(np.stack([cnn["sin"], cnn["cos"]], axis=1)),
                                    cnn["label_angle"]))
+    results = [("cnn", err_c, cnn["label_angle"], cnn["fold"])]
+    preds = {k: [] for k in ("model", "fold", "trial_id", "session_file", "step", "label_angle",
+                             "fx", "fy", "fz", "in_plane_angle", "abs_error_deg")}
+    metrics = {"pretrained": "used" if "icra19" in models else "missing",
+               "frames": int(len(label)),
+               "median_error_deg_cnn": float(np.median(err_c))}
+    proximal = (np.degrees(label) >= 125) & (np.degrees(label) <= 235)
+    for name, model in models.items():
+        force = estimate_forces(model, tared, pdc_t, float(b["pdc_gate"]))
+        # the network's force is the fingertip's on the object (along the gripper's motion):
+        # the label convention (object against a fixed gripper) is the opposite direction
+        angle = np.mod(in_plane_angle(force, contact) + math.pi, 2 * math.pi)
+        err = np.abs(angle_error_deg(angle, label))
+        results.append((name, err, label, fold))
+        for k, v in (("model", np.full(len(angle), name)), ("fold", fold),
+                     ("trial_id", idx["trial_id"][sel]),
+                     ("session_file", idx["session_file"][sel]), ("step", idx["step"][sel]),
+                     ("label_angle", label), ("fx", force[:, 0]), ("fy", force[:, 1]),
+                     ("fz", force[:, 2]), ("in_plane_angle", angle), ("abs_error_deg", err)):
+            preds[k].append(v)
+        metrics[f"median_error_deg_{name}"] = float(np.median(err))
+        metrics[f"mean_error_deg_{name}_proximal_125_235"] = (
+            float(err[proximal].mean()) if proximal.any() else float("nan"))
+        metrics[f"error_rate_{name}_at"] = {f"u{u:g}": float(error_rate_at(err, u)[0])
+                                            for u in (5.0, 10.0, 15.0)}
     us = np.arange(0.0, 180.0 + 1e-9, float(b["curve_step_deg"]))
     curve = {"model": [], "fold": [], "u_deg": [], "error_rate": []}
     by_dir = {"model": [], "fold": [], "direction_deg": [], "mean_abs_error_deg": []}
-    for name, err, lab, fo in (("icra19", err_b, label, fold),
-                               ("cnn", err_c, cnn["label_angle"], cnn["fold"])):
+    for name, err, lab, fo in results:
         bins = (np.degrees(lab) // 10).astype(int) % 36
         for f in [*sorted(set(fo.tolist())), -1]:
             m = fo == f if f >= 0 else np.ones(len(err), bool)
@@ -115,19 +138,7 @@ def force_benchmark(ctx) -> None:
                                                     else float("nan"))
     write_table(ctx.out / "error_rate_curve.parquet", curve)
     write_table(ctx.out / "by_direction.parquet", by_dir)
-    write_table(ctx.out / "predictions.parquet", {
-        "model": np.full(len(angle), "icra19"), "fold": fold,
-        "trial_id": idx["trial_id"][sel], "session_file": idx["session_file"][sel],
-        "step": idx["step"][sel], "label_angle": label, "fx": force[:, 0], "fy": force[:, 1],
-        "fz": force[:, 2], "in_plane_angle": angle, "abs_error_deg": err_b})
-    proximal = (np.degrees(label) >= 125) & (np.degrees(label) <= 235)
-    ctx.metrics({
-        "pretrained": "used", "frames": int(len(angle)),
-        "median_error_deg_icra19": float(np.median(err_b)),
-        "median_error_deg_cnn": float(np.median(err_c)),
-        "mean_error_deg_icra19_proximal_125_235": float(err_b[proximal].mean())
-        if proximal.any() else float("nan"),
-        "gated_frames": int((np.abs(force).sum(axis=1) == 0).sum()),
-        "error_rate_icra19_at": {f"u{u:g}": float(error_rate_at(err_b, u)[0])
-                                 for u in (5.0, 10.0, 15.0)},
-    })
+    write_table(ctx.out / "predictions.parquet", {k: np.concatenate(v) for k, v in preds.items()})
+    if note:
+        metrics["note"] = note
+    ctx.metrics(metrics)
