@@ -26,6 +26,10 @@ def main() -> None:
 
     from stages.tactile.force_net import build_model, estimate_forces, read_checkpoint
 
+    if not os.path.exists(os.path.join(args.checkpoint, "model.ckpt.index")):
+        write_result("bench_force_net", {"benchmark": "force_net",
+                                         "skipped": f"no checkpoint in {args.checkpoint}"})
+        return
     torch.set_num_threads(os.cpu_count() or 1)
     t = time.perf_counter()
     model = build_model(read_checkpoint(args.checkpoint))
