@@ -103,7 +103,7 @@ def test_rise_time_and_errors_on_synthetic_signals():
     f = np.where(t < 1.0, 2.0, 12.5 - 10.5 * np.exp(-(t - 1.0) / tau))
     # 95 % of a first-order step: -tau ln(0.05)
     assert rise_time_95(t, f, 12.5, 1.0) == pytest.approx(-tau * math.log(0.05), abs=0.003)
-    assert rise_time_95(t, np.full_like(t, 2.0), 12.5, 1.0) != rise_time_95(t, f, 12.5, 1.0)
+    assert math.isnan(rise_time_95(t, np.full_like(t, 2.0), 12.5, 1.0))  # never reaches 95 %
     vec = np.array([[3.0, 4.0, 0.0], [0.0, 0.0, 12.5]])
     np.testing.assert_allclose(force_magnitude_error(vec, 5.0), [0.0, 7.5])
     np.testing.assert_allclose(offset_angle_deg(np.array([[1.0, 1.0, 0]]),

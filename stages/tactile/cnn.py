@@ -206,6 +206,34 @@ def uncertainty_at_error_rate(abs_err_deg: np.ndarray, rate: float) -> float:
     return float(e[len(e) - k - 1]) if k < len(e) else 0.0
 
 
+def error_rate_curves(abs_err_deg: np.ndarray, folds: np.ndarray, us: np.ndarray) -> dict:
+    """Figure 3.5b's table: error_rate_at(u) for each fold and for all folds (fold -1)."""
+    out: dict[str, list] = {"fold": [], "u_deg": [], "error_rate": []}
+    for f in [*sorted(set(np.asarray(folds).tolist())), -1]:
+        m = folds == f if f >= 0 else np.ones(len(abs_err_deg), bool)
+        out["fold"] += [f] * len(us)
+        out["u_deg"] += np.asarray(us).tolist()
+        out["error_rate"] += error_rate_at(abs_err_deg[m], us).tolist()
+    return out
+
+
+def error_by_direction(abs_err_deg: np.ndarray, label_angle: np.ndarray, folds: np.ndarray,
+                       bin_deg: float = 10.0) -> dict:
+    """Figure 3.5a's table: mean |error| per stimulus-direction bin, per fold and all (-1)."""
+    n_bins = int(round(360.0 / bin_deg))
+    bins = (np.degrees(label_angle) // bin_deg).astype(int) % n_bins
+    out: dict[str, list] = {"fold": [], "direction_deg": [], "mean_abs_error_deg": []}
+    for f in [*sorted(set(np.asarray(folds).tolist())), -1]:
+        m = folds == f if f >= 0 else np.ones(len(abs_err_deg), bool)
+        for b in range(n_bins):
+            mb = m & (bins == b)
+            out["fold"].append(f)
+            out["direction_deg"].append(b * bin_deg + bin_deg / 2)
+            out["mean_abs_error_deg"].append(float(abs_err_deg[mb].mean()) if mb.any()
+                                             else float("nan"))
+    return out
+
+
 def direction_targets(angle: np.ndarray) -> np.ndarray:
     """(sin, cos) labels of angles (rad), float32 (n, 2)."""
     return np.stack([np.sin(angle), np.cos(angle)], axis=1).astype(np.float32)

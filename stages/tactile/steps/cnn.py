@@ -11,26 +11,33 @@ from __future__ import annotations
 from pipeline import stage
 
 
-def load_images(folder, channels: str, sensor: int):
-    """(x (N, C, 20, 20) float32, y (N, 2), index rows) from tactile.images' outputs.
+def image_rows(folder, channels: str, sensor: int):
+    """(image indices per channel, index rows of the first channel) of tactile.images' outputs.
 
     channels "one": sensor ``sensor``'s image; "both": the two sensors as two channels."""
     import numpy as np
 
-    from stages.tactile.cnn import direction_targets
     from stages.tactile.steps.io import read_table, take
 
-    imgs = np.load(folder / "images.npy", mmap_mode="r")
     idx = read_table(folder / "index.parquet")
-    s0 = np.nonzero(idx["sensor"] == (sensor if channels == "one" else 0))[0]
     if channels == "one":
-        x = np.asarray(imgs[s0])[:, None]
+        picks = [np.nonzero(idx["sensor"] == sensor)[0]]
     elif channels == "both":
-        s1 = np.nonzero(idx["sensor"] == 1)[0]
-        x = np.stack([np.asarray(imgs[s0]), np.asarray(imgs[s1])], axis=1)
+        picks = [np.nonzero(idx["sensor"] == s)[0] for s in (0, 1)]
     else:
         raise ValueError(f"tactile.cnn.channels = {channels!r}: expected \"one\" or \"both\"")
-    rows = take(idx, s0)
+    return picks, take(idx, picks[0])
+
+
+def load_images(folder, channels: str, sensor: int):
+    """(x (N, C, 20, 20) float32, y (N, 2), index rows) from tactile.images' outputs."""
+    import numpy as np
+
+    from stages.tactile.cnn import direction_targets
+
+    picks, rows = image_rows(folder, channels, sensor)
+    imgs = np.load(folder / "images.npy", mmap_mode="r")
+    x = np.stack([np.asarray(imgs[p]) for p in picks], axis=1)
     return x.astype(np.float32), direction_targets(rows["label_angle"]), rows
 
 
@@ -90,7 +97,7 @@ def cnn(ctx) -> None:
              "train": train, "threads": ctx.threads, "seed": ctx.seed(f"fold-{f}") % 2**31}
             for f in folds]
     results = ctx.map(train_fold, jobs, desc=f"tactile.cnn@{ctx.item} folds")
-    _, _, rows = load_images(images, c["channels"], c["sensor"])
+    _, rows = image_rows(images, c["channels"], c["sensor"])
     (ctx.out / "models").mkdir()
     hist, test_hist, preds = [], [], []
     for f, r in zip(folds, results, strict=True):

@@ -26,7 +26,9 @@ def evaluate(ctx) -> None:
 
     from stages.tactile.cnn import (
         angle_error_deg,
+        error_by_direction,
         error_rate_at,
+        error_rate_curves,
         to_angle,
         uncertainty_at_error_rate,
         uncertainty_deg,
@@ -42,24 +44,8 @@ def evaluate(ctx) -> None:
     err = np.abs(angle_error_deg(est, cnn["label_angle"]))
     folds = sorted(set(cnn["fold"].tolist()))
     us = np.arange(0.0, 30.0 + 1e-9, float(e["curve_step_deg"]))
-    curve = {"fold": [], "u_deg": [], "error_rate": []}
-    for f in [*folds, -1]:
-        m = cnn["fold"] == f if f >= 0 else np.ones(len(err), bool)
-        rates = error_rate_at(err[m], us)
-        curve["fold"] += [f] * len(us)
-        curve["u_deg"] += us.tolist()
-        curve["error_rate"] += rates.tolist()
-    write_table(ctx.out / "error_rate_curve.parquet", curve)
-    bins = (np.degrees(cnn["label_angle"]) // 10).astype(int) % 36
-    by_dir = {"fold": [], "direction_deg": [], "mean_abs_error_deg": []}
-    for f in [*folds, -1]:
-        m = cnn["fold"] == f if f >= 0 else np.ones(len(err), bool)
-        for b in range(36):
-            mb = m & (bins == b)
-            by_dir["fold"].append(f)
-            by_dir["direction_deg"].append(b * 10 + 5)
-            by_dir["mean_abs_error_deg"].append(float(err[mb].mean()) if mb.any()
-                                                else float("nan"))
+    write_table(ctx.out / "error_rate_curve.parquet", error_rate_curves(err, cnn["fold"], us))
+    by_dir = error_by_direction(err, cnn["label_angle"], cnn["fold"])
     write_table(ctx.out / "by_direction.parquet", by_dir)
     table_u = [float(u) for u in e["table_uncertainties_deg"]]
     t31 = {"fold": [], **{f"u{u:g}": [] for u in table_u}}

@@ -32,7 +32,13 @@ def force_benchmark(ctx) -> None:
 
     import numpy as np
 
-    from stages.tactile.cnn import angle_error_deg, error_rate_at, to_angle
+    from stages.tactile.cnn import (
+        angle_error_deg,
+        error_by_direction,
+        error_rate_at,
+        error_rate_curves,
+        to_angle,
+    )
     from stages.tactile.force_net import (
         CheckpointError,
         build_model,
@@ -119,23 +125,14 @@ def force_benchmark(ctx) -> None:
         metrics[f"error_rate_{name}_at"] = {f"u{u:g}": float(error_rate_at(err, u)[0])
                                             for u in (5.0, 10.0, 15.0)}
     us = np.arange(0.0, 180.0 + 1e-9, float(b["curve_step_deg"]))
-    curve = {"model": [], "fold": [], "u_deg": [], "error_rate": []}
-    by_dir = {"model": [], "fold": [], "direction_deg": [], "mean_abs_error_deg": []}
+    curve: dict[str, list] = {"model": []}
+    by_dir: dict[str, list] = {"model": []}
     for name, err, lab, fo in results:
-        bins = (np.degrees(lab) // 10).astype(int) % 36
-        for f in [*sorted(set(fo.tolist())), -1]:
-            m = fo == f if f >= 0 else np.ones(len(err), bool)
-            curve["model"] += [name] * len(us)
-            curve["fold"] += [f] * len(us)
-            curve["u_deg"] += us.tolist()
-            curve["error_rate"] += error_rate_at(err[m], us).tolist()
-            for k in range(36):
-                mb = m & (bins == k)
-                by_dir["model"].append(name)
-                by_dir["fold"].append(f)
-                by_dir["direction_deg"].append(k * 10 + 5)
-                by_dir["mean_abs_error_deg"].append(float(err[mb].mean()) if mb.any()
-                                                    else float("nan"))
+        for table, part in ((curve, error_rate_curves(err, fo, us)),
+                            (by_dir, error_by_direction(err, lab, fo))):
+            table["model"] += [name] * len(part["fold"])
+            for k, v in part.items():
+                table.setdefault(k, []).extend(v)
     write_table(ctx.out / "error_rate_curve.parquet", curve)
     write_table(ctx.out / "by_direction.parquet", by_dir)
     write_table(ctx.out / "predictions.parquet", {k: np.concatenate(v) for k, v in preds.items()})

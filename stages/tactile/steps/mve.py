@@ -51,7 +51,7 @@ def mve(ctx) -> None:
     """Train each fold's variance network on top of its direction CNN."""
     import numpy as np
 
-    from stages.tactile.steps.cnn import load_images, save_weights
+    from stages.tactile.steps.cnn import image_rows, save_weights
     from stages.tactile.steps.io import read_table, write_table
 
     c = ctx.params.table("tactile.cnn")
@@ -65,7 +65,7 @@ def mve(ctx) -> None:
              "variance_epochs": m["variance_epochs"], "joint_epochs": m["joint_epochs"],
              "threads": ctx.threads, "seed": ctx.seed(f"fold-{f}") % 2**31} for f in folds]
     results = ctx.map(train_fold, jobs, desc=f"tactile.mve@{ctx.item} folds")
-    _, _, rows = load_images(images, c["channels"], c["sensor"])
+    _, rows = image_rows(images, c["channels"], c["sensor"])
     (ctx.out / "models").mkdir()
     for f, r in zip(folds, results, strict=True):
         save_weights(ctx.out / "models" / f"fold-{f + 1}.safetensors", r["state"])
