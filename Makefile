@@ -27,6 +27,7 @@ $(DEV_STAMP): pyproject.toml $(RUNTIME_STAMP)
 
 repro: $(RUNTIME_STAMP)
 	$(BIN)/mfm run --profile paper
+	$(BIN)/mfm publish
 
 smoke: $(RUNTIME_STAMP)
 	$(BIN)/mfm run --profile smoke

@@ -64,6 +64,8 @@ def _parser() -> argparse.ArgumentParser:
     v.add_argument("--workers", type=int, default=None)
     v.add_argument("--keep", action="store_true", help="keep the scratch workspace")
 
+    sub.add_parser("sweep", add_help=False,
+                   help="sweep params over a target: mfm sweep SPEC.toml | --show NAME")
     df = sub.add_parser("diff", help="params and metrics against another lock file or git revision")
     df.add_argument("other", help="a lock file, or a git revision (its params.toml and lock)")
     df.add_argument("-C", "--workspace", type=Path, default=None)
@@ -300,6 +302,10 @@ def _extension(name: str):
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
+    if argv and argv[0] == "sweep":
+        from .sweep import main as sweep_main
+
+        return sweep_main(argv[1:])
     if argv and argv[0] not in COMMANDS and not argv[0].startswith("-"):
         ext = _extension(argv[0])
         if ext is not None:

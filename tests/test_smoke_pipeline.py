@@ -1,21 +1,83 @@
-"""The whole pipeline in the smoke profile, end to end, then `mfm verify` on it."""
+"""The whole pipeline in the smoke profile, end to end, then `mfm verify` on it, and the report
+it produces checked as a reader would: every cell filled, every figure there and decodable, the
+HTML self-contained and loading in headless Chromium without console errors."""
 
+import base64
+import re
+import shutil
+import subprocess
+
+import pytest
 from conftest import SHARED, project_workspace
 
 CHECKPOINT = SHARED / "reference" / "icra19"
+PNG = b"\x89PNG\r\n\x1a\n"
 
 
-def test_smoke_pipeline_runs_and_verifies(tmp_path):
-    ws = project_workspace(tmp_path / "smoke")
+@pytest.fixture(scope="module")
+def smoke(tmp_path_factory):
+    ws = project_workspace(tmp_path_factory.mktemp("smoke") / "ws")
     ws.mfm("run", "--profile", "smoke", "--jobs", "1", "--set",
-           f'tactile.force_benchmark.checkpoint="{CHECKPOINT}"', timeout=900)
+           f'tactile.force_benchmark.checkpoint="{CHECKPOINT}"', timeout=1200)
+    return ws
+
+
+def test_smoke_pipeline_runs_and_verifies(smoke):
+    ws = smoke
     assert ws.mfm("status").returncode == 0
-    r = ws.mfm("verify", timeout=900)
+    r = ws.mfm("verify", timeout=1200)
     assert "verify: all outputs identical" in r.stdout
     lock = ws.lock()
     expected = {"tactile.record@ch2", "tactile.record@ch3", "tactile.hmm@ch2",
-                "tactile.evaluate@ch3", "tactile.force_benchmark@ch3"}
+                "tactile.evaluate@ch3", "tactile.force_benchmark@ch3", "dlo.record@post",
+                "dlo.record@cleat", "dlo.analysis", "dlo.stability", "report"}
     assert expected <= set(lock["stages"])
     bench = lock["stages"]["tactile.force_benchmark@ch3"]["metrics"]
     assert bench["pretrained"] == ("used" if (CHECKPOINT / "model.ckpt.index").exists()
                                    else "missing")
+
+
+def test_report_every_cell_has_a_value_and_every_figure_decodes(smoke):
+    import matplotlib.image as mpimg
+
+    rep = smoke.root / "artifacts" / "report"
+    md = (rep / "index.md").read_text()
+    assert md.startswith("# ") and "SMOKE PROFILE" in md.splitlines()[0]
+    for line in md.splitlines():
+        if line.startswith("|") and not line.startswith("|---"):
+            cells = [c.strip() for c in re.split(r"(?<!\\)\|", line)[1:-1]]
+            assert all(cells[:-1]) or line.startswith("| provenance"), line
+            assert "nan" not in cells and "None" not in cells, line
+    figures = re.findall(r"\]\((figures/[^)]+\.png)\)", md)
+    assert len(figures) >= 15
+    for rel in figures:
+        img = mpimg.imread(rep / rel)
+        assert img.ndim == 3 and img.shape[0] > 100
+    for tex in (rep / "tables").glob("*.tex"):
+        t = tex.read_text()
+        assert "\\toprule" in t and "\\bottomrule" in t
+    html = (rep / "index.html").read_text()
+    srcs = re.findall(r'src="([^"]+)"', html)
+    assert len(srcs) == len(figures)
+    for s in srcs:
+        assert s.startswith("data:image/png;base64,")
+        assert base64.b64decode(s.split(",", 1)[1]).startswith(PNG)
+    import json
+
+    numbers = json.loads((rep / "numbers.json").read_text())
+    assert {"ch2", "ch3", "table_3_1", "table_3_2", "table_4_1", "stability",
+            "provenance"} <= set(numbers)
+
+
+def test_report_html_loads_in_headless_chromium(smoke):
+    exe = shutil.which("chromium") or shutil.which("chromium-browser")
+    if exe is None:
+        pytest.skip("chromium is not installed (Debian's chromium package; .ci/run installs it)")
+    page = smoke.root / "artifacts" / "report" / "index.html"
+    r = subprocess.run([exe, "--headless", "--no-sandbox", "--disable-gpu",
+                        "--enable-logging=stderr", "--v=0", "--dump-dom", page.as_uri()],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert "<h1" in r.stdout and "Chapter 4" in r.stdout
+    console = [ln for ln in r.stderr.splitlines() if "CONSOLE" in ln or "Uncaught" in ln]
+    assert not console, console

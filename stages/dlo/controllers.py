@@ -36,6 +36,7 @@ class FTController:
         self.kd = np.broadcast_to(np.asarray(kd, dtype=float), (3,)).copy()
         self.dt, self.v_max, self.direction = dt, v_max, direction
         self.prev_error: np.ndarray | None = None
+        self.last_u = np.zeros(3)      # the PD output before the speed limit
 
     def reset(self) -> None:
         self.prev_error = None
@@ -45,6 +46,7 @@ class FTController:
         de = np.zeros(3) if self.prev_error is None else (e - self.prev_error) / self.dt
         self.prev_error = e
         u = self.direction * (self.kp * e + self.kd * de)                              # (4.2)
+        self.last_u = u
         return limit_speed(u, self.v_max)                                              # (4.3)
 
 
@@ -125,22 +127,38 @@ def fvt_circle_velocity(speed: float, omega: float, t: np.ndarray) -> np.ndarray
     return speed * np.stack([np.cos(omega * t), np.zeros_like(t), np.sin(omega * t)], axis=1)
 
 
+def _moving_average(x: np.ndarray, window: int) -> np.ndarray:
+    """Centred moving average of ``window`` samples, the window shrunk at the ends."""
+    half = window // 2
+    c = np.concatenate([np.zeros((1, x.shape[1])), np.cumsum(x, axis=0)])
+    i = np.arange(len(x))
+    lo, hi = np.maximum(0, i - half), np.minimum(len(x), i + half + 1)
+    return (c[hi] - c[lo]) / (hi - lo)[:, None]
+
+
 def velocity_profile(poses: np.ndarray, t_demo: np.ndarray, t_sub: float, control_hz: float,
-                     window: int, speed: float, gamma: float) -> np.ndarray:
+                     window: int, speed: float, gamma: float, filter_first: bool = False
+                     ) -> np.ndarray:
     """Algorithm 1: a reference velocity trajectory (n, 3) from a demonstrated path.
 
     Subsample every t_sub, smooth with a centred moving average of ``window`` samples (shrunk at
     the ends), spline at the control rate over the time the smoothed path takes at ``speed``,
-    differentiate and normalise, stretch in time by ``gamma``, spline again, scale by speed."""
+    differentiate and normalise, stretch in time by ``gamma``, spline again, scale by speed.
+
+    ``filter_first`` applies the moving average to the demonstration at its recorded rate,
+    before subsampling. As printed, Algorithm 1 filters the subsamples; with 4.5.2's numbers
+    (t_SUB = 0.5 s, n = 72) that averages 36 s of a demonstration a few tens of seconds long and
+    the path collapses toward its mean, while 72 samples at the arm's 500 Hz are 0.14 s of
+    smoothing (docs/dlo.md)."""
     from scipy.interpolate import CubicSpline
 
     poses = np.asarray(poses, dtype=float)
     t_demo = np.asarray(t_demo, dtype=float)
+    if filter_first:
+        poses = _moving_average(poses, window)
     sub_t = np.arange(t_demo[0], t_demo[-1] + 1e-12, t_sub)                           # 1
     sub = np.stack([np.interp(sub_t, t_demo, poses[:, k]) for k in range(3)], axis=1)
-    half = window // 2
-    filt = np.stack([sub[max(0, i - half): i + half + 1].mean(axis=0)                  # 2
-                     for i in range(len(sub))])
+    filt = sub if filter_first else _moving_average(sub, window)                       # 2
     seg = np.linalg.norm(np.diff(filt, axis=0), axis=1)
     arc = np.concatenate([[0.0], np.cumsum(seg)])
     total = arc[-1] / speed                                                            # 3

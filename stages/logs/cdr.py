@@ -90,3 +90,29 @@ def trial_event(stamp_ns: int, frame_id: str, event: str, trial_id: int, session
     w.string(grip_level)
     w.pack("d", 8, grip_force)
     return w.bytes()
+
+
+def tension_control(stamp_ns: int, frame_id: str, phase: int, active: bool,
+                    values: Sequence[float]) -> bytes:
+    """mfm_msgs/msg/TensionControl; ``values`` are its 21 float64 fields in schema order."""
+    w = CdrWriter()
+    w.header(stamp_ns, frame_id)
+    w.pack("B?", 1, phase, active)
+    w.pack("21d", 8, *values)
+    return w.bytes()
+
+
+def phase_event(stamp_ns: int, frame_id: str, phase: str, event: str) -> bytes:
+    w = CdrWriter()
+    w.header(stamp_ns, frame_id)
+    w.string(phase)
+    w.string(event)
+    return w.bytes()
+
+
+def pose_stamped(stamp_ns: int, frame_id: str, position: Sequence[float],
+                 orientation: Sequence[float]) -> bytes:
+    w = CdrWriter()
+    w.header(stamp_ns, frame_id)
+    w.pack("7d", 8, *position, *orientation)
+    return w.bytes()

@@ -259,7 +259,50 @@ def decode_wrench(payloads: list[bytes]) -> dict[str, np.ndarray] | None:
     return {"stamp": _stamps(block), "wrench": _field(block, off, "<f8", 6)}
 
 
-FAST = {"mfm_msgs/msg/BioTac": decode_biotac, "geometry_msgs/msg/WrenchStamped": decode_wrench}
+TENSION_FIELDS = (("force", 3), ("force_reference", 3), ("force_magnitude_reference", 1),
+                  ("velocity_reference", 3), ("u", 3), ("u_f", 1), ("command_velocity", 3),
+                  ("inverse_condition_number", 1), ("grasp_position", 3))
+
+
+def decode_tension_control(payloads: list[bytes]) -> dict[str, np.ndarray] | None:
+    """mfm_msgs/msg/TensionControl in bulk: stamp, phase, active and the float fields."""
+    block = _fixed(payloads)
+    if block is None:
+        return None
+    n_values = sum(k for _, k in TENSION_FIELDS)
+    if len(block) == 0:
+        out = {"stamp": np.zeros(0, np.int64), "phase": np.zeros(0, np.uint8),
+               "active": np.zeros(0, bool)}
+        out.update({name: np.zeros((0, k)) if k > 1 else np.zeros(0)
+                    for name, k in TENSION_FIELDS})
+        return out
+    off = _header_end(payloads[0])
+    flags = _field(block, off, "u1", 2)
+    values = _field(block, _aligned(off + 2, 8), "<f8", n_values)
+    out = {"stamp": _stamps(block), "phase": flags[:, 0].copy(), "active": flags[:, 1] != 0}
+    i = 0
+    for name, k in TENSION_FIELDS:
+        out[name] = values[:, i: i + k].copy() if k > 1 else values[:, i].copy()
+        i += k
+    return out
+
+
+def decode_pose(payloads: list[bytes]) -> dict[str, np.ndarray] | None:
+    """geometry_msgs/msg/PoseStamped in bulk: stamp, position (n, 3), orientation (n, 4)."""
+    block = _fixed(payloads)
+    if block is None:
+        return None
+    if len(block) == 0:
+        return {"stamp": np.zeros(0, np.int64), "position": np.zeros((0, 3)),
+                "orientation": np.zeros((0, 4))}
+    off = _aligned(_header_end(payloads[0]), 8)
+    v = _field(block, off, "<f8", 7)
+    return {"stamp": _stamps(block), "position": v[:, :3].copy(), "orientation": v[:, 3:].copy()}
+
+
+FAST = {"mfm_msgs/msg/BioTac": decode_biotac, "geometry_msgs/msg/WrenchStamped": decode_wrench,
+        "mfm_msgs/msg/TensionControl": decode_tension_control,
+        "geometry_msgs/msg/PoseStamped": decode_pose}
 
 
 def decode_generic(schema_name: str, schema_text: str, payloads: list[bytes]) -> list[object]:

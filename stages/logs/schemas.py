@@ -46,6 +46,37 @@ float64 distance        # m, commanded perturbation length
 string grip_level       # the protocol's grip level name ("low", "high", or "range")
 float64 grip_force      # N, commanded grip force per digit"""
 
+TENSION_CONTROL = """# One 2 ms step of a DLO tension controller (FT or FVT, 4.4), task frame.
+std_msgs/Header header             # frame_id: the task frame ("task")
+uint8 phase                        # index into the run's "phases" metadata list
+bool active                        # the tension controller's output drives the arm
+float64[3] force                   # measured DLO pull on the hand (calibrated wrist F/T), N
+float64[3] force_reference         # FT: f* (eq. 4.16); FVT: NaN
+float64 force_magnitude_reference  # f*, N
+float64[3] velocity_reference      # FVT: x_dot* (eq. 4.17 or Algorithm 1); FT: 0, m/s
+float64[3] u                       # FT: PD output (eq. 4.2); FVT: u_f * f_hat, m/s or 1
+float64 u_f                        # FVT: PD output on the magnitude error (eq. 4.5); FT: NaN
+float64[3] command_velocity        # sent to the motion controller (20 cm/s limit), m/s
+float64 inverse_condition_number   # sigma_min / sigma_max of the 3 x 7 linear Jacobian
+float64[3] grasp_position          # grasp point from the joint encoders, m"""
+
+PHASE_EVENT = """# A phase boundary of a DLO manipulation run.
+std_msgs/Header header  # stamp: when it happened
+string phase            # e.g. step, wrap, phase1 ... phase4
+string event            # start or end"""
+
+POINT = """float64 x
+float64 y
+float64 z"""
+
+QUATERNION = """float64 x
+float64 y
+float64 z
+float64 w"""
+
+POSE = """Point position
+Quaternion orientation"""
+
 JOINT_STATE = """std_msgs/Header header
 string[] name
 float64[] position
@@ -69,4 +100,9 @@ SCHEMAS: dict[str, str] = {
         "std_msgs/Header header\nWrench wrench", *_HDR_DEPS,
         ("geometry_msgs/Wrench", WRENCH), ("geometry_msgs/Vector3", VECTOR3)),
     "sensor_msgs/msg/JointState": _with_deps(JOINT_STATE, *_HDR_DEPS),
+    "mfm_msgs/msg/TensionControl": _with_deps(TENSION_CONTROL, *_HDR_DEPS),
+    "mfm_msgs/msg/PhaseEvent": _with_deps(PHASE_EVENT, *_HDR_DEPS),
+    "geometry_msgs/msg/PoseStamped": _with_deps(
+        "std_msgs/Header header\nPose pose", *_HDR_DEPS, ("geometry_msgs/Pose", POSE),
+        ("geometry_msgs/Point", POINT), ("geometry_msgs/Quaternion", QUATERNION)),
 }

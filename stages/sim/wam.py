@@ -110,3 +110,30 @@ def dh_forward(q: list[float] | tuple[float, ...]) -> list[list[float]]:
                [0.0, 0.0, 0.0, 1.0]]
         t = mul(t, row)
     return t
+
+
+def kinematics(q, tool=(0.0, 0.0, 0.0)):
+    """Pose and 6 x 7 geometric Jacobian of a point ``tool`` (metres, in the last DH frame).
+
+    numpy, for control loops (about 30 us): returns (position (3,), rotation (3, 3),
+    jacobian (6, 7)); the Jacobian's rows are [linear; angular] in the base frame."""
+    import numpy as np
+
+    t = np.eye(4)
+    origins, axes = [t[:3, 3].copy()], [t[:3, 2].copy()]
+    for i in range(7):
+        ct, st = math.cos(q[i]), math.sin(q[i])
+        ca, sa = math.cos(DH_ALPHA[i]), math.sin(DH_ALPHA[i])
+        row = np.array([[ct, -st * ca, st * sa, DH_A[i] * ct],
+                        [st, ct * ca, -ct * sa, DH_A[i] * st],
+                        [0.0, sa, ca, DH_D[i]],
+                        [0.0, 0.0, 0.0, 1.0]])
+        t = t @ row
+        origins.append(t[:3, 3].copy())
+        axes.append(t[:3, 2].copy())
+    rot = t[:3, :3]
+    p = t[:3, 3] + rot @ np.asarray(tool, dtype=float)
+    z = np.array(axes[:7])
+    o = np.array(origins[:7])
+    jac = np.vstack([np.cross(z, p - o).T, z.T])
+    return p, rot, jac

@@ -1,0 +1,184 @@
+"""``dlo.analysis``: Table 4.1 and the data of Figures 4.8-4.11 from the post-wrapping logs.
+
+Per run (controller x DLO), after the first ``transient_s`` of the step (the rise time is
+measured on the step itself):
+  error in force magnitude |f| - f* (mean, std), per-axis errors f_i - f*_i (FT), the offset
+  angle between the measured and reference force vectors (FT: mean, std, min, max), the 95 %
+  rise time of the force magnitude (stages/dlo/analysis.py defines it), the FVT internals of
+  Figure 4.9 (u_f; angle between f_hat and the commanded direction; angle between the desired
+  and commanded directions), the inverse condition number's range and its correlation with the
+  FT offset angle (the claim of Figure 4.8).
+The cleat run: the force error while FVT is active in phases 1 and 4 (Figure 4.12).
+Outputs: table41.json (everything above, per run), cleat.json, figures.npz (time series
+decimated to 50 Hz: t, |f|, offset angle, inverse condition number, u_f, the two angles, per
+run; the cleat's |f|, phase and active flag), and metrics.
+"""
+
+from __future__ import annotations
+
+from pipeline import MFMError, stage
+
+RUNS = ("ft-fishing_line", "ft-rope", "fvt-fishing_line", "fvt-rope")
+
+
+def _angle(a, b):
+    import numpy as np
+
+    na = np.linalg.norm(a, axis=1)
+    nb = np.linalg.norm(b, axis=1)
+    c = (a * b).sum(axis=1) / np.maximum(na * nb, 1e-12)
+    return np.degrees(np.arccos(np.clip(c, -1.0, 1.0)))
+
+
+def summarise(run: dict, transient_s: float) -> dict:
+    import numpy as np
+
+    from stages.dlo.analysis import force_magnitude_error, offset_angle_deg, rise_time_95
+
+    t, f = run["t"], run["force"]
+    f_star = float(run["force_magnitude_reference"][0])
+    mag = np.linalg.norm(f, axis=1)
+    keep = t >= transient_s
+    err = force_magnitude_error(f[keep], f_star)
+    ctl = run["meta"]["controller"]
+    out = {
+        "controller": ctl, "dlo": run["meta"].get("dlo", "?"), "f_star_n": f_star,
+        "samples": int(keep.sum()), "duration_s": float(t[-1]),
+        "force_error_mean_n": float(err.mean()), "force_error_std_n": float(err.std()),
+        "rise_time_95_s": rise_time_95(t, mag, f_star, 0.0),
+        "inv_cond_min": float(run["inverse_condition_number"][keep].min()),
+        "inv_cond_max": float(run["inverse_condition_number"][keep].max()),
+        "kp": float(run["meta"].get("kp", "nan")), "kd": float(run["meta"].get("kd", "nan")),
+        "k_u": float(run["meta"].get("k_u", "nan")), "t_u_s": float(run["meta"].get("t_u", "nan")),
+        "wrap_deg": float(run["meta"].get("wrap_deg", "nan")),
+    }
+    if ctl == "FT":
+        ref = run["force_reference"]
+        ang = offset_angle_deg(f[keep], ref[keep])
+        axis_err = f[keep] - ref[keep]
+        out.update({
+            "offset_angle_mean_deg": float(ang.mean()), "offset_angle_std_deg": float(ang.std()),
+            "offset_angle_min_deg": float(ang.min()), "offset_angle_max_deg": float(ang.max()),
+            **{f"axis_error_{a}_mean_n": float(axis_err[:, i].mean()) for i, a in enumerate("xyz")},
+            **{f"axis_error_{a}_std_n": float(axis_err[:, i].std()) for i, a in enumerate("xyz")},
+            "offset_vs_inv_cond_r": _corr(ang, run["inverse_condition_number"][keep]),
+        })
+    else:
+        v_cmd, v_ref = run["command_velocity"], run["velocity_reference"]
+        a_fc = _angle(f[keep], v_cmd[keep])
+        a_dc = _angle(v_ref[keep], v_cmd[keep])
+        out.update({
+            "u_f_mean": float(run["u_f"][keep].mean()), "u_f_std": float(run["u_f"][keep].std()),
+            "angle_force_command_mean_deg": float(a_fc.mean()),
+            "angle_desired_command_mean_deg": float(a_dc.mean()),
+            "angle_desired_command_max_deg": float(a_dc.max()),
+            "error_vs_inv_cond_r": _corr(np.abs(err), run["inverse_condition_number"][keep]),
+        })
+    return out
+
+
+def _corr(a, b) -> float:
+    """Pearson correlation of two series after a 1 s moving average (the slow components that
+    Figures 4.8 and 4.10 compare)."""
+    import numpy as np
+
+    w = 500
+    if len(a) <= 2 * w:
+        return float("nan")
+    k = np.ones(w) / w
+    sa, sb = np.convolve(a, k, "valid"), np.convolve(b, k, "valid")
+    if sa.std() == 0 or sb.std() == 0:
+        return float("nan")
+    return float(np.corrcoef(sa, sb)[0, 1])
+
+
+def cleat_summary(run: dict) -> dict:
+    """The cleat's force errors while FVT is active in phases 1 and 4 (Figure 4.12)."""
+    import numpy as np
+
+    f_star = float(run["force_magnitude_reference"][0])
+    mag = np.linalg.norm(run["force"], axis=1)
+    out = {"f_star_n": f_star, "duration_s": float(run["t"][-1]),
+           "phase_bounds_s": [[e[0], e[1], e[2]] for e in run["events"]],
+           "kp": float(run["meta"].get("kp", "nan")), "kd": float(run["meta"].get("kd", "nan")),
+           "horn_wrap_deg": json_list(run["meta"].get("horn_wrap_deg", "[]")),
+           "activated_at_s": float(run["meta"].get("activated_at_s", "nan"))}
+    for i, name in enumerate(run["phases"]):
+        m = (run["phase"] == i) & run["active"]
+        if m.any():
+            e = mag[m] - f_star
+            out[f"{name}_force_error_mean_n"] = float(e.mean())
+            out[f"{name}_force_error_std_n"] = float(e.std())
+            out[f"{name}_active_s"] = float(m.sum() / 500.0)
+    return out
+
+
+def json_list(text: str) -> list:
+    import json
+
+    try:
+        return list(json.loads(text))
+    except (ValueError, TypeError):
+        return []
+
+
+@stage("dlo.analysis", inputs=["dlo.record@post", "dlo.record@cleat"], params=["dlo.analysis"],
+       outputs=["table41.json", "cleat.json", "figures.npz"])
+def analysis(ctx) -> None:
+    """Table 4.1, the per-axis FT errors, the FVT internals and the figures' data."""
+    import json
+
+    import numpy as np
+
+    from stages.dlo.logs import read_run
+
+    a = ctx.params.table("dlo.analysis")
+    folder = ctx.input("dlo.record@post", "dlo/post")
+    files = sorted(p for p in folder.glob("*.mcap") if p.stem in RUNS)
+    if not files:
+        raise MFMError(f"dlo.analysis: no controller logs in {folder} (expected "
+                       f"{', '.join(r + '.mcap' for r in RUNS)})")
+    table, series = {}, {}
+    for path in files:
+        run = read_run(path)
+        name = path.stem
+        table[name] = summarise(run, a["transient_s"])
+        step = max(1, int(round(500 / a["figure_hz"])))
+        f = run["force"]
+        fig = {"t": run["t"][::step], "force_mag": np.linalg.norm(f, axis=1)[::step],
+               "inv_cond": run["inverse_condition_number"][::step],
+               "grasp": run["grasp_position"][::step]}
+        if table[name]["controller"] == "FT":
+            fig["offset_deg"] = _angle(f, run["force_reference"])[::step]
+        else:
+            fig["u_f"] = run["u_f"][::step]
+            fig["angle_force_command_deg"] = _angle(f, run["command_velocity"])[::step]
+            fig["angle_desired_command_deg"] = _angle(run["velocity_reference"],
+                                                      run["command_velocity"])[::step]
+        # the step response (Figure 4.11): the first two seconds at full rate
+        first = run["t"] <= 2.0
+        fig["step_t"] = run["t"][first]
+        fig["step_force_mag"] = np.linalg.norm(f[first], axis=1)
+        for k, v in fig.items():
+            series[f"{name}/{k}"] = np.asarray(v, dtype=np.float64)
+        ctx.log.info("%s: |f| error %.3f +- %.3f N, rise time %.3f s", name,
+                     table[name]["force_error_mean_n"], table[name]["force_error_std_n"],
+                     table[name]["rise_time_95_s"])
+    cleat_path = ctx.input("dlo.record@cleat", "dlo/cleat") / "fvt-rope.mcap"
+    if not cleat_path.exists():
+        raise MFMError(f"dlo.analysis: {cleat_path} is missing (the cleat task's FVT run)")
+    crun = read_run(cleat_path)
+    cleat = cleat_summary(crun)
+    step = max(1, int(round(500 / a["figure_hz"])))
+    series["cleat/t"] = crun["t"][::step]
+    series["cleat/force_mag"] = np.linalg.norm(crun["force"], axis=1)[::step]
+    series["cleat/phase"] = crun["phase"][::step].astype(np.float64)
+    series["cleat/active"] = crun["active"][::step].astype(np.float64)
+    (ctx.out / "cleat.json").write_text(json.dumps(cleat, indent=2, sort_keys=True) + "\n")
+    (ctx.out / "table41.json").write_text(json.dumps(table, indent=2, sort_keys=True) + "\n")
+    with open(ctx.out / "figures.npz", "wb") as fh:
+        np.savez(fh, **dict(sorted(series.items())))
+    metrics = {f"{name}.{k}": v for name, row in table.items() for k, v in row.items()
+               if isinstance(v, float)}
+    metrics.update({f"cleat.{k}": v for k, v in cleat.items() if isinstance(v, float)})
+    ctx.metrics(metrics)

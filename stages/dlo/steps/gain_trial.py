@@ -1,0 +1,51 @@
+"""``dlo.gain_trial``: one simulated cleat run with given FVT gains, scored by its force error.
+
+Not a recording: nothing goes to data_raw/. It exists for gain sweeps (sweeps/fvt-gains-cleat.toml,
+the automated tuning the dissertation leaves for future work, 5.2.3): `mfm sweep` varies
+``dlo.gain_trial.kp``, ``kd`` and ``gamma_1`` and minimises the RMS force error while FVT is
+active. Output: result.json (the phase-wise errors) and the same as metrics.
+"""
+
+from __future__ import annotations
+
+from pipeline import stage
+
+
+@stage("dlo.gain_trial", params=["dlo.gain_trial", "dlo.cleat", "dlo.robot", "dlo.rope"],
+       outputs=["result.json"])
+def gain_trial(ctx) -> None:
+    import json
+    import math
+
+    import numpy as np
+
+    from stages.dlo.record import dlo_from, robot_config
+    from stages.dlo.tasks import CLEAT_PHASES, demonstration, run_cleat
+    from stages.dlo.testbed import Scene
+
+    g = ctx.params.table("dlo.gain_trial")
+    cleat = dict(ctx.params.table("dlo.cleat"), kp=g["kp"], kd=g["kd"], gamma_1=g["gamma_1"])
+    robot = robot_config(ctx.params.table("dlo.robot"))
+    scene = Scene(kind="cleat")
+    seed = ctx.seed("cleat")
+    demo = demonstration(scene, np.random.default_rng(seed), cleat["hand_offset"],
+                         cleat["loop_radius"], hz=robot.control_hz, speed=cleat["demo_speed"])
+    log = run_cleat(dlo_from(ctx.params, "rope"), robot, scene, cleat, demo, seed)
+    a = log.array()
+    mag = np.linalg.norm(a[:, 1:4], axis=1)
+    phase = np.array([r[1] for r in log.rows])
+    active = np.array([r[2] for r in log.rows])
+    out = {"kp": g["kp"], "kd": g["kd"], "gamma_1": g["gamma_1"],
+           "horn_wrap_deg": log.info["horn_wrap_deg"]}
+    errs = []
+    for i, name in enumerate(CLEAT_PHASES):
+        m = (phase == i) & active
+        if m.any():
+            e = mag[m] - cleat["f_star"]
+            out[f"{name}_force_error_mean_n"] = float(e.mean())
+            out[f"{name}_force_error_std_n"] = float(e.std())
+            errs.append(e)
+    allerr = np.concatenate(errs) if errs else np.array([math.inf])
+    out["force_error_rms_n"] = float(np.sqrt(np.mean(allerr ** 2)))
+    (ctx.out / "result.json").write_text(json.dumps(out, indent=2, sort_keys=True) + "\n")
+    ctx.metrics(out)

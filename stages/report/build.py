@@ -1,0 +1,582 @@
+"""``report``: every table and figure of the dissertation, ours next to the published value.
+
+Reads the outputs of the science stages and writes (in its output folder; ``mfm publish``
+copies a paper-profile report to the repository's reports/):
+  index.md, index.html   the tables (ours, published, difference, a one-line reading), the
+                         figures and the provenance; the HTML is self-contained (figures inline)
+  figures/*.png          Figures 2.2b, the HMM curves, 3.2/3.3, 3.4, 3.5a/b, 4.6, 4.8-4.12 and
+                         the simulator's own checks
+  tables/*.tex           booktabs tables, ready to paste
+  numbers.json           every number in the report
+A cell without a value says "not run" and why. A report from the smoke profile says so in its
+title. Nothing here depends on the clock: the same inputs give the same bytes.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+from pipeline import stage
+
+INPUTS = ["tactile.record@ch2", "tactile.record@ch3", "tactile.trials@ch3", "tactile.labels@ch3",
+          "tactile.undersample@ch3", "tactile.images@ch3", "tactile.hmm@ch2", "tactile.cnn@ch3",
+          "tactile.evaluate@ch3", "tactile.force_benchmark@ch3", "dlo.record@post",
+          "dlo.record@cleat", "dlo.analysis", "dlo.stability"]
+PUBLISHED = Path(__file__).with_name("dissertation.toml")
+NOT_TIMED = "not run: timing is machine-dependent, so the pipeline does not time; `make bench`"
+
+
+class Report:
+    """Rows of comparison tables, the figures, and every number, in one place."""
+
+    def __init__(self) -> None:
+        self.sections: list[tuple[str, list]] = []   # (title, [("table", T) | ("text", s) ...])
+        self.numbers: dict = {}
+
+    def section(self, title: str) -> list:
+        body: list = []
+        self.sections.append((title, body))
+        return body
+
+
+class Table:
+    def __init__(self, key: str, caption: str, columns: list[str]):
+        self.key, self.caption, self.columns = key, caption, columns
+        self.rows: list[list] = []
+
+    def add(self, *cells) -> None:
+        self.rows.append(list(cells))
+
+
+def fmt(x, digits: int = 2, pct: bool = False) -> str:
+    if x is None:
+        return "-"
+    if isinstance(x, str):
+        return x
+    if isinstance(x, bool):
+        return "yes" if x else "no"
+    if isinstance(x, float) and not math.isfinite(x):
+        return "-"
+    return f"{100 * x:.{max(0, digits - 1)}f}%" if pct else f"{x:.{digits}f}"
+
+
+def compare(report: Report, table: Table, group: str, name: str, ours, published,
+            reading: str = "", pct: bool = False, digits: int = 2, unit: str = "") -> None:
+    """A row ours | published | difference | reading, and its numbers."""
+    diff = None
+    if isinstance(ours, int | float) and isinstance(published, int | float) and not (
+            isinstance(ours, bool)) and math.isfinite(float(ours)) and math.isfinite(
+            float(published)):
+        diff = float(ours) - float(published)
+    table.add(name, fmt(ours, digits, pct), fmt(published, digits, pct),
+              fmt(diff, digits, pct) if diff is not None else "-", reading)
+    report.numbers.setdefault(group, {})[name] = {
+        "ours": ours if not isinstance(ours, float) or math.isfinite(ours) else None,
+        "published": published if not isinstance(published, float) or math.isfinite(
+            published) else None, "difference": diff, "unit": unit or ("fraction" if pct else ""),
+        "reading": reading}
+
+
+def _read_table(path: Path) -> dict:
+    from stages.tactile.steps.io import read_table
+
+    return read_table(path)
+
+
+def _json(path: Path):
+    import json
+
+    return json.loads(path.read_text())
+
+
+@stage("report", inputs=INPUTS, params=["report"], outputs=["index.md", "index.html",
+                                                           "numbers.json", "figures/",
+                                                           "tables/"])
+def report(ctx) -> None:
+    """Regenerate the dissertation's tables and figures next to the published numbers."""
+    import tomllib
+
+    from stages.report import figures, render
+
+    figures.DPI = int(ctx.params["report.figure_dpi"])
+    with open(PUBLISHED, "rb") as f:
+        pub = tomllib.load(f)
+    out = ctx.out
+    (out / "figures").mkdir()
+    (out / "tables").mkdir()
+    rep = Report()
+    smoke = ctx.profile != "paper"
+    _chapter2(ctx, rep, pub, out)
+    _chapter3(ctx, rep, pub, out)
+    _chapter4(ctx, rep, pub, out)
+    _simulator_checks(ctx, rep, out)
+    prov = _provenance(ctx)
+    rep.numbers["provenance"] = prov
+    title = ("Model-free manipulation: regenerated results" +
+             (f" - {ctx.profile.upper()} PROFILE (a small test run, not the paper's scale)"
+              if smoke else ""))
+    render.write_all(out, title, rep, prov)
+    ctx.metrics({"tables": sum(1 for _, b in rep.sections for k, *_ in b if k == "table"),
+                 "figures": len(list((out / "figures").glob("*.png"))),
+                 "profile": ctx.profile})
+
+
+# -- Chapter 2 -----------------------------------------------------------------------------------
+
+
+def _chapter2(ctx, rep: Report, pub: dict, out: Path) -> None:
+    import numpy as np
+
+    from stages.report import figures
+
+    body = rep.section("Chapter 2: sector HMMs (Baum-Welch, 5-fold CV)")
+    src = ctx.input("tactile.hmm@ch2")
+    m = _json(src / "metrics.json")
+    sec = _read_table(src / "sector_errors.parquet")
+    p = pub["ch2"]
+    t = Table("hmm", f"HMM error rates at 500 ms ({p['source']})",
+              ["quantity", "ours", "published", "difference", "reading"])
+    rates = np.asarray(sec["error_rate"], float)
+    s8 = float(rates[7]) if len(rates) >= 8 else math.nan
+    compare(rep, t, "ch2", "sector 8 error rate", s8, p["sector8_error_500ms"],
+            "the dissertation's worst sector" if math.isfinite(s8) else "fewer than 8 sectors",
+            pct=True)
+    compare(rep, t, "ch2", "largest sector error rate", float(m["sector_error_rate_max"]),
+            p["sector8_error_500ms"], f"ours is sector {m['sector_with_max_error']}", pct=True)
+    most = float(np.sort(rates)[len(rates) // 2 + len(rates) // 4]) if len(rates) else math.nan
+    compare(rep, t, "ch2", "75th-percentile sector error rate", most,
+            p["most_sectors_max_error_500ms"], "'at most 13% for most sectors'", pct=True)
+    compare(rep, t, "ch2", "sectors at or below 13%", float(m["sectors_at_most_13pct"]), None,
+            f"of {len(rates)}", digits=0)
+    compare(rep, t, "ch2", "overall error rate at 500 ms", float(m["error_rate_500ms"]), None,
+            "not reported as one number", pct=True)
+    beta = {round(float(b["beta"])): b for b in m["beta"]}
+    b_pub = beta.get(round(p["beta"]))
+    lat = float(b_pub["latency_s_median"]) if b_pub and b_pub["decided_fraction"] > 0 else None
+    compare(rep, t, "ch2", "beta = 10,000: median decision latency (s)",
+            lat if lat is not None else "not reached", p["beta_decision_s"],
+            "our standardised likelihoods use another scale (docs/tactile-prep.md)", digits=3)
+    compare(rep, t, "ch2", "HMM latency for 250 ms of data (s)", NOT_TIMED, p["hmm_latency_s"],
+            "benchmarks/bench_hmm.py", digits=3)
+    body.append(("table", t))
+    traces = np.load(src / "traces.npy")
+    eot = _read_table(src / "error_over_time.parquet")
+    figures.sector_errors(rates, out / "figures" / "fig2_2b_sector_errors.png",
+                          "Figure 2.2b: error rate per sector at 500 ms")
+    figures.hmm_curves(np.asarray(eot["time_s"]), np.asarray(eot["error_rate"]), traces,
+                       out / "figures" / "fig2_hmm_curves.png")
+    body.append(("figure", "fig2_2b_sector_errors.png", "Figure 2.2b: HMM error rate per "
+                 "30-degree sector at 500 ms (5 folds)."))
+    body.append(("figure", "fig2_hmm_curves.png", "HMM error rate over time and log-likelihood "
+                 "traces (2.3)."))
+
+
+# -- Chapter 3 -----------------------------------------------------------------------------------
+
+
+def _chapter3(ctx, rep: Report, pub: dict, out: Path) -> None:
+    import numpy as np
+
+    from stages.report import figures
+
+    ev = ctx.input("tactile.evaluate@ch3")
+    m = _json(ev / "metrics.json")
+    t31 = _read_table(ev / "table_3_1.parquet")
+    t32 = _read_table(ev / "table_3_2.parquet")
+    body = rep.section("Chapter 3: CNN direction regression and MVE uncertainty (5-fold CV)")
+    p31 = pub["table_3_1"]
+    t = Table("table_3_1", p31["source"], ["fold", "5 deg", "10 deg", "15 deg",
+                                            "published 5 / 10 / 15"])
+    for i, fold in enumerate(t31["fold"]):
+        row = [float(t31[c][i]) for c in ("u5", "u10", "u15")]
+        pubrow = p31["average"] if fold == -1 else p31["folds"][int(fold) - 1]
+        t.add("average" if fold == -1 else str(int(fold)), *(fmt(x, 2, True) for x in row),
+              " / ".join(fmt(x, 2, True) for x in pubrow))
+        rep.numbers.setdefault("table_3_1", {})[
+            "average" if fold == -1 else f"fold {int(fold)}"] = {"ours": row, "published": pubrow}
+    body.append(("table", t))
+    avg = [float(t31[c][list(t31["fold"]).index(-1)]) for c in ("u5", "u10", "u15")]
+    body.append(("text", f"Reading: at 10 deg our average error rate is {fmt(avg[1], 2, True)} "
+                 f"against the published {fmt(p31['average'][1], 2, True)} (difference "
+                 f"{fmt(avg[1] - p31['average'][1], 2, True)}); at 5 deg "
+                 f"{fmt(avg[0], 2, True)} against {fmt(p31['average'][0], 2, True)}."))
+    p32 = pub["table_3_2"]
+    t = Table("table_3_2", p32["source"] + "; coverage = fraction of test images inside",
+              ["fold", "80%", "90%", "95%", "99%", "coverage 80/90/95/99",
+               "published 80 / 90 / 95 / 99"])
+    for i, fold in enumerate(t32["fold"]):
+        row = [float(t32[c][i]) for c in ("c80", "c90", "c95", "c99")]
+        cov = [float(t32[c][i]) for c in ("coverage80", "coverage90", "coverage95",
+                                           "coverage99")]
+        pubrow = p32["average"] if fold == -1 else p32["folds"][int(fold) - 1]
+        t.add("average" if fold == -1 else str(int(fold)), *(fmt(x, 1) for x in row),
+              " / ".join(fmt(x, 2, True) for x in cov), " / ".join(fmt(x, 1) for x in pubrow))
+        rep.numbers.setdefault("table_3_2", {})[
+            "average" if fold == -1 else f"fold {int(fold)}"] = {
+            "ours_deg": row, "coverage": cov, "published_deg": pubrow}
+    body.append(("table", t))
+    ia = list(t32["fold"]).index(-1)
+    body.append(("text", f"Reading: our average 90% uncertainty is {fmt(float(t32['c90'][ia]), 1)}"
+                 f" deg against the published {fmt(p32['average'][1], 1)} deg; the 90% interval "
+                 f"holds {fmt(float(t32['coverage90'][ia]), 2, True)} of the test images "
+                 f"(a calibrated model: 90%)."))
+    p = pub["ch3"]
+    t = Table("ch3_summary", p["source"], ["quantity", "ours", "published", "difference",
+                                           "reading"])
+    compare(rep, t, "ch3", "error rate at 7.5 deg", float(m["error_rate_at_7_5_deg"]),
+            p["error_rate_at_7_5_deg"], "15-degree angular resolution", pct=True)
+    compare(rep, t, "ch3", "error rate at 10 deg", float(m["table_3_1_average"]["u10"]),
+            p["error_rate_at_10_deg"], "20-degree angular resolution", pct=True)
+    compare(rep, t, "ch3", "uncertainty at 20% error rate (deg)",
+            float(m["uncertainty_at_20pct_error_deg"]), p["uncertainty_at_20pct_error_deg"])
+    compare(rep, t, "ch3", "uncertainty at 10% error rate (deg)",
+            float(m["uncertainty_at_10pct_error_deg"]), p["uncertainty_at_10pct_error_deg"])
+    c90 = float(m["table_3_2_average"]["c90"])
+    compare(rep, t, "ch3", "MVE uncertainty at 90% confidence (deg)", c90,
+            p32["average"][1], "calibration: should match the 10% error-rate uncertainty "
+            f"({fmt(float(m['uncertainty_at_10pct_error_deg']), 1)} deg here)")
+    compare(rep, t, "ch3", "median angular error (deg)", float(m["median_error_deg"]),
+            p["median_error_deg"])
+    compare(rep, t, "ch3", "CNN latency per frame (s)", NOT_TIMED, p["cnn_latency_s"],
+            "benchmarks/bench_cnn.py", digits=4)
+    body.append(("table", t))
+
+    fb = ctx.input("tactile.force_benchmark@ch3")
+    fm = _json(fb / "metrics.json")
+    t = Table("benchmark", "Benchmark against the ICRA 2019 force network (3.3.5, Figure 3.5): "
+              "in-plane direction of its 3-D force estimate vs our CNN, same test frames",
+              ["model", "median error (deg)", "error rate at 5 / 10 / 15 deg", "note"])
+    t.add("our CNN", fmt(float(fm["median_error_deg_cnn"]), 1),
+          " / ".join(fmt(float(m["table_3_1_average"][k]), 2, True) for k in
+                     ("u5", "u10", "u15")), "")
+    if fm.get("pretrained") == "used":
+        t.add("ICRA 2019, pretrained", fmt(float(fm["median_error_deg_icra19"]), 1),
+              " / ".join(fmt(float(fm["error_rate_icra19_at"][k]), 2, True) for k in
+                         ("u5", "u10", "u15")), "the published checkpoint")
+    else:
+        t.add("ICRA 2019, pretrained", "not run", "not run",
+              "checkpoint absent: see README (balakumar-s/biotac_force_net, "
+              "tf_models/icra19/momentum/checkpoints) and set "
+              "tactile.force_benchmark.checkpoint")
+    t.add("ICRA 2019 architecture, retrained", fmt(float(fm["median_error_deg_retrained"]), 1),
+          " / ".join(fmt(float(fm["error_rate_retrained_at"][k]), 2, True) for k in
+                     ("u5", "u10", "u15")), "trained on the simulated force dataset")
+    rep.numbers["benchmark"] = {k: v for k, v in fm.items()}
+    rep.numbers["benchmark"]["published_icra19_median_error_3d_deg"] = p[
+        "icra19_median_error_3d_deg"]
+    body.append(("table", t))
+    body.append(("text", "The published figure compares directions on the real data: the "
+                 "dissertation gives no number for the benchmark's error rates, only Figure "
+                 f"3.5; Sundaralingam et al. report a {p['icra19_median_error_3d_deg']} deg "
+                 "median error of the 3-D force direction on their own data."))
+
+    # figures 3.2/3.3, 3.4, 3.5
+    imgs = np.load(ctx.input("tactile.images@ch3", "images.npy"), mmap_mode="r")
+    idx = _read_table(ctx.input("tactile.images@ch3", "index.parquet"))
+    steps = np.asarray(idx["step"])
+    last = np.flatnonzero(steps == steps.max())
+    ang = np.degrees(np.asarray(idx["label_angle"])[last])
+    picks = [int(last[np.argmin(np.abs((ang - a + 180) % 360 - 180))]) for a in (0, 90, 180,
+                                                                                  270)]
+    figures.tactile_images([np.asarray(imgs[i]) for i in picks],
+                           [f"label {np.degrees(idx['label_angle'][i]):.0f} deg" for i in picks],
+                           out / "figures" / "fig3_2_tactile_images.png")
+    body.append(("figure", "fig3_2_tactile_images.png", "Figures 3.2/3.3: tactile images at "
+                 "the end of perturbations in four directions, and one interpolated surface."))
+    cnn = ctx.input("tactile.cnn@ch3")
+    tr = _read_table(cnn / "train_history.parquet")
+    te = _read_table(cnn / "test_history.parquet")
+    train = {int(f): (np.asarray(tr["iteration"])[tr["fold"] == f],
+                      np.asarray(tr["batch_mse"])[tr["fold"] == f]) for f in set(tr["fold"])}
+    test = {int(f): (np.asarray(te["epoch"])[te["fold"] == f],
+                     np.asarray(te["test_mse"])[te["fold"] == f]) for f in set(te["fold"])}
+    figures.loss_curves(train, test, out / "figures" / "fig3_4_loss.png")
+    body.append(("figure", "fig3_4_loss.png", "Figure 3.4: training-batch MSE per iteration "
+                 "and test MSE per epoch, per fold."))
+    by_dir = _model_curves(ev / "by_direction.parquet", fb / "by_direction.parquet",
+                           "direction_deg", "mean_abs_error_deg")
+    figures.by_direction(by_dir, out / "figures" / "fig3_5a_by_direction.png",
+                         "stimulus direction (deg)", "mean absolute error (deg)",
+                         "Figure 3.5a: error by direction (folds thin, mean thick)")
+    curves = _model_curves(ev / "error_rate_curve.parquet", fb / "error_rate_curve.parquet",
+                           "u_deg", "error_rate")
+    figures.by_direction(curves, out / "figures" / "fig3_5b_error_rate.png",
+                         "uncertainty u (deg)", "error rate (%)",
+                         "Figure 3.5b: error rate vs uncertainty", percent=True)
+    body.append(("figure", "fig3_5a_by_direction.png", "Figure 3.5a: average error by stimulus "
+                 "direction, our CNN and the ICRA 2019 network (pretrained where present, "
+                 "retrained)."))
+    body.append(("figure", "fig3_5b_error_rate.png", "Figure 3.5b: error rate over "
+                 "uncertainty, folds thin and average thick."))
+
+
+def _model_curves(cnn_path: Path, bench_path: Path, x: str, y: str) -> dict:
+    """Per model ("cnn" from the evaluation, the others from the benchmark), per fold: (x, y)."""
+    import numpy as np
+
+    out = {"cnn": _curves(_read_table(cnn_path), x, y)}
+    bench = _read_table(bench_path)
+    models = np.asarray(bench["model"])
+    for model in sorted(set(models.tolist()) - {"cnn"}):
+        out[model] = _curves({k: np.asarray(v)[models == model] for k, v in bench.items()}, x, y)
+    return out
+
+
+def _curves(tab: dict, x: str, y: str) -> dict:
+    import numpy as np
+
+    folds = np.asarray(tab["fold"])
+    return {int(f): (np.asarray(tab[x])[folds == f], np.asarray(tab[y])[folds == f])
+            for f in sorted(set(folds.tolist()))}
+
+
+# -- Chapter 4 -----------------------------------------------------------------------------------
+
+
+def _chapter4(ctx, rep: Report, pub: dict, out: Path) -> None:
+    import numpy as np
+
+    from stages.report import figures
+
+    src = ctx.input("dlo.analysis")
+    table = _json(src / "table41.json")
+    cleat = _json(src / "cleat.json")
+    stab = _json(ctx.input("dlo.stability", "stability.json"))
+    fig = np.load(src / "figures.npz")
+    body = rep.section("Chapter 4: FT and FVT tension control (simulated WAM and DLOs)")
+    p41 = pub["table_4_1"]
+    t = Table("table_4_1", p41["source"] + "; ours: the simulated runs",
+              ["controller", "DLO", "error in |f| (N)", "published", "offset angle (deg)",
+               "published", "rise time (s)", "published"])
+    for name in ("ft-fishing_line", "ft-rope", "fvt-fishing_line", "fvt-rope"):
+        r = table.get(name)
+        pr = p41[name]
+        if r is None:
+            t.add(*name.upper().split("-"), "not run: no log", "", "", "", "", "")
+            continue
+        err = f"{r['force_error_mean_n']:.2f} +- {r['force_error_std_n']:.2f}"
+        ang = (f"{r['offset_angle_mean_deg']:.2f} +- {r['offset_angle_std_deg']:.2f}"
+               if "offset_angle_mean_deg" in r else "-")
+        rise = r["rise_time_95_s"]
+        rise_s = fmt(rise) if math.isfinite(rise) else "not reached"
+        t.add(r["controller"], r["dlo"], err, f"{pr[0]:.2f} +- {pr[1]:.2f}", ang,
+              f"{pr[2]:.2f} +- {pr[3]:.2f}" if math.isfinite(pr[2]) else "-", rise_s,
+              f"{pr[4]:.2f}")
+        rep.numbers.setdefault("table_4_1", {})[name] = {
+            "ours": {k: v for k, v in r.items()},
+            "published": {"force_error_mean_n": pr[0], "force_error_std_n": pr[1],
+                          "offset_angle_mean_deg": pr[2] if math.isfinite(pr[2]) else None,
+                          "offset_angle_std_deg": pr[3] if math.isfinite(pr[3]) else None,
+                          "rise_time_95_s": pr[4]}}
+    body.append(("table", t))
+    if table:
+        worst = max(table.values(), key=lambda r: abs(r["force_error_mean_n"]))
+        body.append(("text", "Reading: the simulated controllers hold the tension within "
+                     f"{abs(worst['force_error_mean_n']):.2f} N of f* on average (worst: "
+                     f"{worst['controller']} with the {worst['dlo']}; published: within 0.22 N);"
+                     " the FT offset angles and the rise times are compared row by row."))
+    ta = Table("ft_axes", pub["ft_axes"]["source"] + " and the offset angle's range",
+               ["DLO", "x (N)", "y (N)", "z (N)", "published x / y / z", "offset range (deg)",
+                "published range"])
+    for name in ("ft-fishing_line", "ft-rope"):
+        r = table.get(name)
+        if r is None:
+            continue
+        axes = [f"{r[f'axis_error_{a}_mean_n']:.2f} +- {r[f'axis_error_{a}_std_n']:.2f}"
+                for a in "xyz"]
+        pa = pub["ft_axes"][name]
+        po = pub["ft_offset_range"][name]
+        ta.add(r["dlo"], *axes, " / ".join(f"{m:.2f} +- {s:.1f}" for m, s in pa),
+               f"{r['offset_angle_min_deg']:.1f} - {r['offset_angle_max_deg']:.1f}",
+               f"{po[0]} - {po[1]}")
+    body.append(("table", ta))
+    tr = Table("rise_increase", pub["rise_time_increase"]["source"],
+               ["quantity", "ours", "published", "difference", "reading"])
+    for ctl in ("FT", "FVT"):
+        a, b = table.get(f"{ctl.lower()}-fishing_line"), table.get(f"{ctl.lower()}-rope")
+        inc = (b["rise_time_95_s"] / a["rise_time_95_s"] - 1.0) if a and b and all(
+            math.isfinite(x["rise_time_95_s"]) for x in (a, b)) else "not reached"
+        compare(rep, tr, "rise_time_increase", f"{ctl}: rope over fishing line", inc,
+                pub["rise_time_increase"][ctl], "", pct=True)
+    for name in ("ft-fishing_line", "ft-rope"):
+        r = table.get(name)
+        if r:
+            compare(rep, tr, "fig4_8", f"{name}: r(offset, inverse condition number)",
+                    r["offset_vs_inv_cond_r"], None, "Figure 4.8's claim: they move together")
+    body.append(("table", tr))
+    tc = Table("cleat", pub["cleat"]["source"] + "; ours: the simulated figure-eight",
+               ["phase", "ours (N)", "published (N)", "reading"])
+    for ph in ("phase1", "phase4"):
+        pm = pub["cleat"][ph]
+        if f"{ph}_force_error_mean_n" in cleat:
+            ours = (f"{cleat[ph + '_force_error_mean_n']:.2f} +- "
+                    f"{cleat[ph + '_force_error_std_n']:.2f}")
+        else:
+            ours = "not run: FVT never active in this phase"
+        tc.add(ph, ours, f"{pm[0]:.2f} +- {pm[1]:.2f}",
+               f"FVT active {cleat.get(ph + '_active_s', 0.0):.1f} s")
+    hw = cleat.get("horn_wrap_deg", [])
+    tc.add("rope around the horns (bottom, top)", " / ".join(f"{x:.0f} deg" for x in hw) or "-",
+           "a completed figure-eight", "0 deg: the simulated rope did not catch the horns"
+           if hw and max(hw) == 0 else "")
+    rep.numbers["cleat"] = {"ours": cleat, "published": pub["cleat"]}
+    body.append(("table", tc))
+    ts = Table("stability", "Absolute stability (circle criterion, eq. 4.10-4.11; "
+               f"k_max = EA/L0 = {stab['k_max_n_per_m']:.3g} N/m)",
+               ["joint", "PD: stable", "PD: min Re H", "PID: stable", "PID: min Re H",
+                "published"])
+    for j, r in stab["joints"].items():
+        ts.add(j, fmt(r["PD"]["stable"]), f"{r['PD']['min_real']:.3g}",
+               fmt(r["PID"]["stable"]), f"{r['PID']['min_real']:.3g}",
+               "PD stable, PID not")
+    rep.numbers["stability"] = {"ours": stab, "published": pub["stability"]}
+    body.append(("table", ts))
+    pd_all = all(r["PD"]["stable"] for r in stab["joints"].values())
+    pid_any = any(r["PID"]["stable"] for r in stab["joints"].values())
+    body.append(("text", f"Reading: PD absolutely stable on every joint: {fmt(pd_all)}; PID on "
+                 f"any joint: {fmt(pid_any)} (published: PD stable, PID not)."))
+    body.append(("text", "Motor parameters: the gear ratios are the WAM's (openwam); the rotor "
+                 "inertia, viscous friction and velocity-loop gains are estimates stated in "
+                 "params.toml ([dlo.stability]), so the margins are indicative; the PID "
+                 "verdict does not depend on them (its integrator makes Re H -> -inf as "
+                 "w -> 0)."))
+
+    ny = np.load(ctx.input("dlo.stability", "nyquist.npz"))
+    j1 = next(iter(stab["joints"]))
+    figures.nyquist(ny["w"], {c: ny[f"{j1}/{c}/re"] + 1j * ny[f"{j1}/{c}/im"]
+                              for c in ("PD", "PID")}, stab["bound"],
+                    out / "figures" / "fig4_6_nyquist.png")
+    body.append(("figure", "fig4_6_nyquist.png", "Figure 4.6: Nyquist plot of H(jw) for the "
+                 "PD and PID force compensators (J1) against -1/k_max."))
+    ft = [n for n in ("ft-fishing_line", "ft-rope") if f"{n}/t" in fig]
+    fvt = [n for n in ("fvt-fishing_line", "fvt-rope") if f"{n}/t" in fig]
+    f_star = float(next(iter(table.values()))["f_star_n"]) if table else 12.5
+    figures.twin_series({n: fig[f"{n}/t"] for n in ft}, {n: fig[f"{n}/offset_deg"] for n in ft},
+                        {n: fig[f"{n}/inv_cond"] for n in ft}, "offset angle (deg)",
+                        "inverse condition number", "Figure 4.8: FT offset angle and "
+                        "manipulability", out / "figures" / "fig4_8_offset.png")
+    body.append(("figure", "fig4_8_offset.png", "Figure 4.8: FT controller: angular offset of "
+                 "the force from its reference (blue; fishing line dotted, rope solid) and the "
+                 "inverse condition number of the linear Jacobian (red)."))
+    if "fvt-fishing_line/t" in fig:
+        n = "fvt-fishing_line"
+        figures.fvt_internals(fig[f"{n}/t"], fig[f"{n}/u_f"], fig[f"{n}/angle_force_command_deg"],
+                              fig[f"{n}/angle_desired_command_deg"],
+                              out / "figures" / "fig4_9_fvt_internals.png",
+                              "Figure 4.9: FVT internals, fishing line")
+        body.append(("figure", "fig4_9_fvt_internals.png", "Figure 4.9: the FVT's u_f and the "
+                     "angles between f_hat and x_hat (blue) and x_hat* and x_hat (red)."))
+    figures.twin_series({n: fig[f"{n}/t"] for n in fvt}, {n: fig[f"{n}/force_mag"] for n in fvt},
+                        {n: fig[f"{n}/inv_cond"] for n in fvt}, "|f| (N)",
+                        "inverse condition number", "Figure 4.10: FVT force and "
+                        "manipulability", out / "figures" / "fig4_10_fvt_force.png",
+                        hline=f_star)
+    body.append(("figure", "fig4_10_fvt_force.png", "Figure 4.10: FVT force magnitude (blue) "
+                 "against f* (green) and the inverse condition number (red)."))
+    figures.step_responses({n: (fig[f"{n}/step_t"], fig[f"{n}/step_force_mag"])
+                            for n in ft + fvt}, f_star, out / "figures" / "fig4_11_steps.png")
+    body.append(("figure", "fig4_11_steps.png", "Figure 4.11: the force step at the start of "
+                 "each run (FT red, FVT blue; fishing line dotted, rope solid)."))
+    bounds = [e[0] for e in cleat["phase_bounds_s"] if e[2] == "start" and e[1] != "phase1"]
+    figures.cleat_phases(fig["cleat/t"], fig["cleat/force_mag"], bounds, f_star,
+                         out / "figures" / "fig4_12_cleat.png")
+    body.append(("figure", "fig4_12_cleat.png", "Figure 4.12: force magnitude through the cleat "
+                 "task's phases (red dotted: phase boundaries and FVT stage 1's start)."))
+
+
+# -- the simulator's own checks ------------------------------------------------------------------
+
+
+def _simulator_checks(ctx, rep: Report, out: Path) -> None:
+    import numpy as np
+
+    from stages.report import figures
+
+    body = rep.section("The simulators' own checks")
+    lab = _read_table(ctx.input("tactile.labels@ch3", "labels.parquet"))
+    sel = _read_table(ctx.input("tactile.undersample@ch3", "selection.parquet"))
+    err = np.degrees(np.asarray(lab["actual_minus_commanded"], float))
+    figures.scatter(np.degrees(np.asarray(lab["commanded_angle"])) % 360, err,
+                    "commanded angle (deg)", "actual - commanded (deg)",
+                    "Arm compliance: measured vs commanded perturbation direction",
+                    out / "figures" / "sim_commanded_vs_actual.png")
+    wrap = lambda a: (np.degrees(np.asarray(a, float)) + 180) % 360 - 180  # noqa: E731
+    figures.histogram_pair(wrap(lab["label_angle"]), wrap(sel["label_angle"]),
+                           ("all trials", "undersampled"), "label angle (deg)",
+                           out / "figures" / "sim_undersampling.png")
+    trials = _read_table(ctx.input("tactile.trials@ch3", "trials.parquet"))
+    el = np.load(ctx.input("tactile.trials@ch3", "electrodes.npy"), mmap_mode="r")
+    n0 = int(np.asarray(trials["frames"])[0])
+    figures.raw_signals(np.arange(n0) * 0.01, np.asarray(el[:n0, 0, :], float),
+                        out / "figures" / "sim_raw_biotac.png",
+                        "A raw trial: the 19 electrodes of the left BioTac")
+    t = Table("sim", "Simulator diagnostics", ["quantity", "value", "reading"])
+    t.add("commanded vs measured direction, std (deg)", f"{err.std():.1f}",
+          "the arm's compliance bends the perturbation")
+    t.add("trials: all / undersampled", f"{len(err)} / {len(sel['label_angle'])}", "")
+    rep.numbers["simulator"] = {"angle_error_std_deg": float(err.std()),
+                                "trials": len(err), "undersampled": len(sel["label_angle"])}
+    body.append(("table", t))
+    for name, cap in (("sim_commanded_vs_actual.png", "Commanded vs measured perturbation "
+                       "direction (tactile testbed)."),
+                      ("sim_undersampling.png", "Label angles before and after undersampling."),
+                      ("sim_raw_biotac.png", "A sample of raw BioTac signals.")):
+        body.append(("figure", name, cap))
+
+
+# -- provenance ----------------------------------------------------------------------------------
+
+
+def _provenance(ctx) -> dict:
+    import hashlib
+    import json
+    import subprocess
+
+    lock_path = ctx.root / "artifacts" / "mfm.lock"
+    stages = {}
+    env = {}
+    if lock_path.exists():
+        lock = json.loads(lock_path.read_text())
+        for name in INPUTS:
+            e = lock.get("stages", {}).get(name)
+            if e:
+                stages[name] = {"key": e.get("key"), "outputs_hash": e.get("outputs_hash")}
+                env = env or e.get("env", {})
+    digest = hashlib.sha256(json.dumps(stages, sort_keys=True).encode()).hexdigest()
+    try:
+        code_dir = Path(__file__).resolve().parents[2]     # the checkout holding stages/
+        version = subprocess.run(["git", "describe", "--always", "--dirty", "--tags"],
+                                 cwd=code_dir, capture_output=True, text=True, timeout=10
+                                 ).stdout.strip() or "unknown (not a git checkout)"
+    except (OSError, subprocess.SubprocessError):
+        version = "unknown (git not available)"
+    raw = {n: s["outputs_hash"] for n, s in stages.items() if ".record" in n}
+    return {"profile": ctx.profile, "code_version": version, "lock_hash_inputs": digest,
+            "raw_data_hashes": raw, "raw_log_dates": _log_dates(ctx),
+            "environment": {k: env.get(k) for k in ("python", "numpy", "platform", "cpu")},
+            "upstream": stages}
+
+
+def _log_dates(ctx) -> dict:
+    """The first message time of each raw-log folder (from the files' summary sections)."""
+    from datetime import UTC, datetime
+
+    from mcap.reader import make_reader
+
+    out = {}
+    for name, rel in (("tactile.record@ch2", "tactile/ch2"), ("tactile.record@ch3", "tactile/ch3"),
+                      ("dlo.record@post", "dlo/post"), ("dlo.record@cleat", "dlo/cleat")):
+        folder = ctx.input(name, rel)
+        first = None
+        for path in sorted(folder.glob("*.mcap")):
+            with open(path, "rb") as f:
+                try:
+                    st = make_reader(f).get_summary().statistics
+                except Exception:  # noqa: BLE001 - a damaged file: the trials stage reports it
+                    continue
+            if st and (first is None or st.message_start_time < first):
+                first = st.message_start_time
+        out[name] = (datetime.fromtimestamp(first / 1e9, UTC).strftime("%Y-%m-%d %H:%M:%S UTC")
+                     if first is not None else "unknown")
+    return out

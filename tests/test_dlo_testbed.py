@@ -1,0 +1,151 @@
+"""The DLO testbed, its Ziegler-Nichols probing and its logs, against independent references:
+PyBullet's own kinematics, an analytic sampled loop, static equilibrium, mcap-ros2-support."""
+
+import math
+import random
+
+import numpy as np
+import pytest
+
+from stages.dlo.tasks import PostGeometry, post_testbed, run_post, ziegler_nichols
+from stages.dlo.testbed import DLO, RobotConfig, Scene
+from stages.logs import cdr
+from stages.logs.reader import LogError, decode_tension_control
+from stages.logs.schemas import SCHEMAS
+
+pytest.importorskip("pybullet")
+
+ROPE = DLO("rope", 0.032, 0.7, 150.2e6, 0.5, 20, 0.016, 0.0, False)
+LINE = DLO("fishing_line", 0.00033, 0.00008, 2.7e9, 0.25, 20, 0.0015, 0.005, True)
+GEO = PostGeometry(12.5, math.radians(8.0), 0.04, 0.295)
+
+
+def test_numpy_kinematics_match_pybullet():
+    """stages.sim.wam.kinematics (used by the control loop) against PyBullet's FK and
+    calculateJacobian on the same URDF, at random joint angles."""
+    import pybullet as p
+
+    from stages.sim.wam import kinematics
+
+    tb = post_testbed(ROPE, GEO, RobotConfig(), Scene(), 0)
+    try:
+        rng = np.random.default_rng(1)
+        cfg = tb.cfg
+        for _ in range(5):
+            q = rng.uniform(-1.0, 1.0, 7)
+            for j in range(7):
+                p.resetJointState(tb.arm, j, q[j], physicsClientId=tb.cid)
+            ls = p.getLinkState(tb.arm, tb.hand_link, computeForwardKinematics=True,
+                                physicsClientId=tb.cid)
+            rot = np.array(p.getMatrixFromQuaternion(ls[5])).reshape(3, 3)
+            grasp = np.array(ls[4]) + rot @ np.array([0.0, 0.0, cfg.hand_length])
+            pos, r, jac = kinematics(q, cfg.tool)
+            np.testing.assert_allclose(pos, grasp, atol=1e-6)
+            np.testing.assert_allclose(r, rot, atol=1e-6)
+            zeros = [0.0] * 7
+            jl, ja = p.calculateJacobian(tb.arm, tb.hand_link, [0.0, 0.0, cfg.hand_length],
+                                         q.tolist(), zeros, zeros, physicsClientId=tb.cid)
+            np.testing.assert_allclose(jac[:3], np.array(jl), atol=1e-6)
+            np.testing.assert_allclose(jac[3:], np.array(ja), atol=1e-6)
+    finally:
+        tb.close()
+
+
+def test_calibrated_wrist_force_is_zero_with_the_dlo_released():
+    """Static equilibrium: with nothing on the hand, the calibrated reading removes the hand's
+    weight and the bias, leaving noise and the calibration residual (0.01 N)."""
+    tb = post_testbed(ROPE, GEO, RobotConfig(), Scene(), 3)
+    try:
+        tb.release()
+        tb.settle(0.6)
+        forces = np.array([tb.step(np.zeros(3)).force for _ in range(100)])
+        np.testing.assert_allclose(forces.mean(axis=0), 0.0, atol=0.06)
+    finally:
+        tb.close()
+
+
+@pytest.mark.parametrize("dlo", [ROPE, LINE], ids=["rope", "fishing_line"])
+def test_ft_control_on_the_testbed_holds_the_tension_toward_the_tether(dlo):
+    """The measured pull points from the grasp point toward the tether (the sign convention
+    of the controllers) and FT control brings its magnitude to f*."""
+    log = run_post(dlo, "FT", 0.02, 0.0, GEO, 2.0, RobotConfig(), Scene(), 5)
+    a = log.array()
+    mag = np.linalg.norm(a[:, 1:4], axis=1)
+    late = a[:, 0] > 1.0
+    assert abs(mag[late].mean() - 12.5) < 0.6
+    ref = a[:, 4:7]
+    cos = (a[late, 1:4] * ref[late]).sum(axis=1) / (mag[late] * 12.5)
+    assert np.degrees(np.arccos(np.clip(cos, -1, 1))).mean() < 15.0
+
+
+def test_ziegler_nichols_finds_the_ultimate_gain_of_a_sampled_loop():
+    """An integrating plant with one step of delay, f[k+1] = f[k] + c K e[k-1]: its
+    characteristic polynomial z^2 - z + cK has roots on the unit circle at cK = 1, at
+    z = exp(+-i pi / 3), i.e. K_u = 1 / c and T_u = 6 steps."""
+    dt, c, f_star = 0.002, 0.5, 12.5
+
+    def probe(k: float):
+        f = np.zeros(3000)
+        e_prev = f_star
+        aborted = False
+        for i in range(1, len(f)):
+            e = f_star - f[i - 1]
+            f[i] = f[i - 1] + c * k * e_prev
+            e_prev = e
+            if abs(f[i]) > 6 * f_star:
+                aborted = True
+                f = f[: i + 1]
+                break
+        return f, dt, aborted
+
+    zn = ziegler_nichols(probe, 0.05, 20.0, f_star, ratio=1.02, max_probes=40)
+    assert zn["k_u"] == pytest.approx(1.0 / c, rel=0.03)
+    assert zn["t_u"] == pytest.approx(6 * dt, rel=0.1)
+    assert zn["zn_kp"] == pytest.approx(0.8 * zn["k_u"])
+
+
+def test_tension_control_encoder_matches_mcap_ros2_and_decodes_in_bulk():
+    pytest.importorskip("mcap_ros2")
+    from mcap_ros2._dynamic import generate_dynamic, serialize_dynamic
+
+    t = "mfm_msgs/msg/TensionControl"
+    enc = serialize_dynamic(t, SCHEMAS[t])[t]
+    dec = generate_dynamic(t, SCHEMAS[t])[t]
+    rnd = random.Random(2)
+    payloads, rows = [], []
+    for _ in range(20):
+        stamp = rnd.randrange(10**18)
+        sec, nsec = divmod(stamp, 10**9)
+        vals = [rnd.uniform(-20, 20) for _ in range(21)]
+        phase, active = rnd.randrange(5), rnd.random() < 0.5
+        msg = {"header": {"stamp": {"sec": sec, "nanosec": nsec}, "frame_id": "task"},
+               "phase": phase, "active": active, "force": vals[0:3],
+               "force_reference": vals[3:6], "force_magnitude_reference": vals[6],
+               "velocity_reference": vals[7:10], "u": vals[10:13], "u_f": vals[13],
+               "command_velocity": vals[14:17], "inverse_condition_number": vals[17],
+               "grasp_position": vals[18:21]}
+        data = cdr.tension_control(stamp, "task", phase, active, vals)
+        assert data == enc(msg)
+        back = dec(data)
+        assert back.force_magnitude_reference == vals[6]
+        payloads.append(data)
+        rows.append((stamp, phase, active, vals))
+    bulk = decode_tension_control(payloads)
+    for i, (stamp, phase, active, vals) in enumerate(rows):
+        assert bulk["stamp"][i] == stamp and bulk["phase"][i] == phase
+        assert bool(bulk["active"][i]) == active
+        np.testing.assert_array_equal(bulk["command_velocity"][i], vals[14:17])
+        assert bulk["inverse_condition_number"][i] == vals[17]
+
+
+def test_reading_a_log_without_the_control_topic_names_file_and_topic(tmp_path):
+    from stages.dlo.logs import read_run
+    from stages.logs.mcap_io import RawLogWriter
+
+    path = tmp_path / "ft-rope.mcap"
+    with open(path, "wb") as f:
+        w = RawLogWriter(f, {"/wam/wrench": "geometry_msgs/msg/WrenchStamped"})
+        w.write("/wam/wrench", 10**9, cdr.wrench_stamped(10**9, "wrist_ft", [0.0] * 6))
+        w.finish()
+    with pytest.raises(LogError, match=r"ft-rope\.mcap.*/dlo/control"):
+        read_run(path)
