@@ -81,3 +81,19 @@ def test_report_html_loads_in_headless_chromium(smoke):
     assert "<h1" in r.stdout and "Chapter 4" in r.stdout
     console = [ln for ln in r.stderr.splitlines() if "CONSOLE" in ln or "Uncaught" in ln]
     assert not console, console
+
+
+def test_publish_copies_a_report_into_reports_and_refuses_a_smoke_one(smoke, tmp_path):
+    from stages.report.publish import main as publish
+
+    src = smoke.root / "artifacts" / "report"
+    dest = tmp_path / "reports"
+    dest.mkdir()
+    (dest / "README.md").write_text("kept\n")
+    (dest / "stale.png").write_text("old")
+    assert publish(["--source", str(src), "--dest", str(dest)]) == 2      # smoke: refused
+    assert (dest / "stale.png").exists()
+    assert publish(["--source", str(src), "--dest", str(dest), "--allow-smoke"]) == 0
+    assert (dest / "README.md").read_text() == "kept\n" and not (dest / "stale.png").exists()
+    assert (dest / "index.html").read_bytes() == (src / "index.html").read_bytes()
+    assert len(list((dest / "figures").glob("*.png"))) == len(list((src / "figures").glob("*.png")))

@@ -326,8 +326,9 @@ def run_cleat(dlo: DLO, robot: RobotConfig, scene: Scene, cleat: dict, demo: dic
     lay = cleat_layout(scene, cleat["hand_offset"])
     anchor, start = lay["anchor"], lay["start"]
     free = float(np.linalg.norm(start - anchor))
-    sag = (anchor + start) / 2 + np.array([0.0, 0.0, -0.25 * free * (cleat["slack"] - 1.0)
-                                           ** 0.5])
+    # a triangle of the given slack: two legs of slack * free / 2
+    sag = (anchor + start) / 2 + np.array([0.0, 0.0, -0.5 * free * math.sqrt(
+        max(0.0, cleat["slack"] ** 2 - 1.0))])
     tail = start + np.array([0.0, 0.0, -cleat["tail_m"]])
     path = np.array([anchor, sag, start, tail])
     import dataclasses
@@ -375,7 +376,12 @@ def run_cleat(dlo: DLO, robot: RobotConfig, scene: Scene, cleat: dict, demo: dic
                 tb.regrip(target)
                 log.info["regrip_segment"] = target
             else:
-                ref = refs[name]
+                # the motion controller eases into each reference over ramp_s: a 16 cm/s
+                # step in one 2 ms period would accelerate the 1.2 kg hand at 80 m/s^2, and
+                # the wrist sensor would read that inertia as tension
+                ramp = np.minimum(1.0, np.arange(1, len(refs[name]) + 1) * dt /
+                                  cleat["ramp_s"])[:, None]
+                ref = refs[name] * ramp
                 active = name == "phase4"
                 ctl.reset()
                 for k in range(len(ref)):

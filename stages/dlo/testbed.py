@@ -466,15 +466,19 @@ class DLOTestbed:
                          for b in self.beads])
 
     def regrip(self, bead: int) -> None:
-        """Grip the DLO again at segment ``bead`` (the hand must be there)."""
+        """Grip the DLO again at segment ``bead``, where it is now relative to the hand: the new
+        constraint starts unstretched (a jump to the grasp point would snap the rope)."""
         p, pc = self.p, self.pc
         self.grip_bead = bead
         if self.dlo.series_spring:
             self.attached = True
             return
+        ls = p.getLinkState(self.arm, self.hand_link, computeForwardKinematics=True, **pc)
+        rot = np.array(p.getMatrixFromQuaternion(ls[5])).reshape(3, 3)
+        bpos = np.array(p.getBasePositionAndOrientation(self.beads[bead], **pc)[0])
+        local = (rot.T @ (bpos - np.array(ls[4]))).tolist()
         self.grip = p.createConstraint(self.arm, self.hand_link, self.beads[bead], -1,
-                                       p.JOINT_POINT2POINT, [0, 0, 0],
-                                       [0, 0, self.cfg.hand_length], [0, 0, 0], **pc)
+                                       p.JOINT_POINT2POINT, [0, 0, 0], local, [0, 0, 0], **pc)
         p.changeConstraint(self.grip, maxForce=1e4, **pc)
         self.attached = True
 
