@@ -425,17 +425,20 @@ def _chapter4(ctx, rep: Report, pub: dict, out: Path) -> None:
     ts = Table("stability", "Absolute stability (circle criterion, eq. 4.10-4.11; "
                f"k_max = EA/L0 = {stab['k_max_n_per_m']:.3g} N/m)",
                ["joint", "PD: stable", "PD: min Re H", "PID: stable", "PID: min Re H",
-                "published"])
+                "P as run: stable", "published"])
     for j, r in stab["joints"].items():
+        pr = r.get("P_as_run", {})
         ts.add(j, fmt(r["PD"]["stable"]), f"{r['PD']['min_real']:.3g}",
                fmt(r["PID"]["stable"]), f"{r['PID']['min_real']:.3g}",
-               "PD stable, PID not")
+               fmt(pr.get("stable")) if pr else "-", "PD stable, PID not")
     rep.numbers["stability"] = {"ours": stab, "published": pub["stability"]}
     body.append(("table", ts))
     pd_all = all(r["PD"]["stable"] for r in stab["joints"].values())
     pid_any = any(r["PID"]["stable"] for r in stab["joints"].values())
     body.append(("text", f"Reading: PD absolutely stable on every joint: {fmt(pd_all)}; PID on "
-                 f"any joint: {fmt(pid_any)} (published: PD stable, PID not)."))
+                 f"any joint: {fmt(pid_any)} (published: PD stable, PID not). The criterion is "
+                 "sufficient, not necessary: the P controller the simulated runs used (k_D "
+                 "off) fails it and still ran stably."))
     body.append(("text", "Motor parameters: the gear ratios are the WAM's (openwam); the rotor "
                  "inertia, viscous friction and velocity-loop gains are estimates stated in "
                  "params.toml ([dlo.stability]), so the margins are indicative; the PID "
