@@ -242,6 +242,20 @@ def _chapter3(ctx, rep: Report, pub: dict, out: Path) -> None:
             "benchmarks/bench_cnn.py", digits=4)
     body.append(("table", t))
 
+    rob = _read_table(ev / "robustness.parquet")
+    t = Table("robustness", "Robustness (3.4.3): the CNN's errors by perturbation speed and by "
+              "grip force (3.4.3 discusses robustness to grip, object and contact angle in prose only; these are the slices our data allow)",
+              ["slice", "value", "images", "median error (deg)", "error rate at 5 / 10 / 15 deg"])
+    for i in range(len(rob["slice"])):
+        name = {"speed_m_s": "speed (m/s)", "grip_force_n_from": "grip force from (N)"}.get(
+            str(rob["slice"][i]), str(rob["slice"][i]))
+        t.add(name, fmt(float(rob["value"][i]), 2), str(int(rob["images"][i])),
+              fmt(float(rob["median_error_deg"][i]), 1),
+              " / ".join(fmt(float(rob[c][i]), 2, True) for c in ("u5", "u10", "u15")))
+    rep.numbers["robustness"] = {k: [v.item() if hasattr(v, "item") else v for v in vals]
+                                 for k, vals in rob.items()}
+    body.append(("table", t))
+
     fb = ctx.input("tactile.force_benchmark@ch3")
     fm = _json(fb / "metrics.json")
     t = Table("benchmark", "Benchmark against the ICRA 2019 force network (3.3.5, Figure 3.5): "
@@ -303,7 +317,7 @@ def _chapter3(ctx, rep: Report, pub: dict, out: Path) -> None:
                            "u_deg", "error_rate")
     figures.by_direction(curves, out / "figures" / "fig3_5b_error_rate.png",
                          "uncertainty u (deg)", "error rate (%)",
-                         "Figure 3.5b: error rate vs uncertainty", percent=True)
+                         "Figure 3.5b: error rate vs uncertainty", percent=True, xlim=(0, 30))
     body.append(("figure", "fig3_5a_by_direction.png", "Figure 3.5a: average error by stimulus "
                  "direction, our CNN and the ICRA 2019 network (pretrained where present, "
                  "retrained)."))

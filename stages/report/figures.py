@@ -113,7 +113,8 @@ def loss_curves(train: dict, test: dict, path: Path) -> Path:
 
 
 def by_direction(curves: dict[str, dict[int, tuple[np.ndarray, np.ndarray]]], path: Path,
-                 xlabel: str, ylabel: str, title: str, percent: bool = False) -> Path:
+                 xlabel: str, ylabel: str, title: str, percent: bool = False,
+                 xlim: tuple[float, float] | None = None) -> Path:
     """Figures 3.5a/3.5b: one colour per model, folds thin, the average (fold -1) thick."""
     plt = _plt()
     fig, ax = plt.subplots(figsize=(5.6, 3.4))
@@ -127,6 +128,8 @@ def by_direction(curves: dict[str, dict[int, tuple[np.ndarray, np.ndarray]]], pa
                 ax.plot(x, scale * y, color=c, lw=2.2, label=model)
             else:
                 ax.plot(x, scale * y, color=c, lw=0.6, alpha=0.6)
+    if xlim is not None:
+        ax.set_xlim(*xlim)
     ax.set_xlabel(xlabel)
     ax.set_ylabel(ylabel)
     ax.set_title(title)
