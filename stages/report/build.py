@@ -244,7 +244,8 @@ def _chapter3(ctx, rep: Report, pub: dict, out: Path) -> None:
 
     rob = _read_table(ev / "robustness.parquet")
     t = Table("robustness", "Robustness (3.4.3): the CNN's errors by perturbation speed and by "
-              "grip force (3.4.3 discusses robustness to grip, object and contact angle in prose only; these are the slices our data allow)",
+              "grip force (3.4.3 discusses robustness to grip, object and contact angle in "
+              "prose only; these are the slices our data allow)",
               ["slice", "value", "images", "median error (deg)", "error rate at 5 / 10 / 15 deg"])
     for i in range(len(rob["slice"])):
         name = {"speed_m_s": "speed (m/s)", "grip_force_n_from": "grip force from (N)"}.get(
