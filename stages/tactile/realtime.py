@@ -90,17 +90,21 @@ class DirectionEstimator:
 class FastCNN:
     """A trained TactileCNN (eval mode) as plain float32 numpy for one image at a time.
 
-    Batch norm is folded into the convolutions and each convolution is one im2col matrix
-    product, which for a single 20 x 20 image is several times faster than torch's kernels
-    (their per-call overhead dominates at this size). Same outputs as the torch model."""
+    Batch norm is folded into the convolutions and each convolution is one matrix product
+    W (C_out x 16 C_in) @ G (16 C_in x positions), where G gathers the 4x4 patches of the padded
+    input with an index array computed once: the product comes out channel-first, ready for the
+    next layer, and the gather costs a fraction of a strided im2col copy. For a single 20 x 20
+    image this is several times faster than torch's kernels (their per-call overhead dominates at
+    this size). Same outputs as the torch model."""
 
-    def __init__(self, net):
+    def __init__(self, net, size: int = 20):
         import torch
 
         net = net.eval()
         self.head = net.head
         self.scale = float(net.scale)
         self.layers = []
+        c_in, h = int(net.conv1.weight.shape[1]), size
         with torch.no_grad():
             for conv, bn in ((net.conv1, None), (net.conv2, net.bn2), (net.conv3, net.bn3)):
                 w = conv.weight.double().numpy()
@@ -110,31 +114,33 @@ class FastCNN:
                     w = w * g[:, None, None, None]
                     b = (b - bn.running_mean.double().numpy()) * g + bn.bias.double().numpy()
                 c_out = w.shape[0]
-                self.layers.append((np.ascontiguousarray(w.reshape(c_out, -1).T, np.float32),
-                                    b.astype(np.float32)))
-            self.fc_w = np.ascontiguousarray(net.fc.weight.numpy().T, np.float32)
+                ho = (h + 2 - 4) // 2 + 1
+                buf = np.zeros((c_in, h + 2, h + 2), np.float32)   # zero border = padding 1
+                self.layers.append((np.ascontiguousarray(w.reshape(c_out, -1), np.float32),
+                                    b.astype(np.float32)[:, None], buf,
+                                    self._patch_index(c_in, h + 2, ho), ho))
+                c_in, h = c_out, ho
+            self.fc_w = np.ascontiguousarray(net.fc.weight.numpy(), np.float32)
             self.fc_b = net.fc.bias.numpy().astype(np.float32)
 
     @staticmethod
-    def _im2col(x: np.ndarray) -> tuple[np.ndarray, int]:
-        """(C, H, W) -> (Ho * Wo, C * 16) patches of the 4x4, stride 2, padding 1 conv."""
-        c, h, _w = x.shape
-        p = np.pad(x, ((0, 0), (1, 1), (1, 1)))
-        ho = (h + 2 - 4) // 2 + 1
-        s = p.strides
-        win = np.lib.stride_tricks.as_strided(
-            p, shape=(ho, ho, c, 4, 4), strides=(2 * s[1], 2 * s[2], s[0], s[1], s[2]))
-        return win.reshape(ho * ho, c * 16), ho
+    def _patch_index(c: int, hp: int, ho: int) -> np.ndarray:
+        """(16 C, Ho * Wo) flat indices into a padded (C, hp, hp) input of the 4x4, stride 2
+        patches, rows ordered (channel, ky, kx) like a torch conv weight's flattening."""
+        ch, ky, kx = np.meshgrid(np.arange(c), np.arange(4), np.arange(4), indexing="ij")
+        oy, ox = np.meshgrid(np.arange(ho), np.arange(ho), indexing="ij")
+        rows = (ch * hp * hp + ky * hp + kx).reshape(-1, 1)
+        cols = (2 * oy * hp + 2 * ox).reshape(1, -1)
+        return (rows + cols).astype(np.intp)
 
     def __call__(self, image: np.ndarray) -> np.ndarray:
         """(C, 20, 20) image -> the 2 outputs (unit (sin, cos), or variances)."""
         x = np.asarray(image, dtype=np.float32) / self.scale
-        for w, b in self.layers:
-            cols, ho = self._im2col(x)
-            y = cols @ w + b
-            y = np.where(y > 0, y, 0.01 * y)              # leaky ReLU
-            x = y.T.reshape(-1, ho, ho)
-        out = x.reshape(-1) @ self.fc_w + self.fc_b
+        for w, b, buf, idx, ho in self.layers:
+            buf[:, 1:-1, 1:-1] = x
+            y = w @ buf.reshape(-1)[idx] + b
+            x = np.where(y > 0, y, 0.01 * y).reshape(-1, ho, ho)   # leaky ReLU
+        out = self.fc_w @ x.reshape(-1) + self.fc_b
         if self.head == "direction":
             return out / max(float(np.linalg.norm(out)), 1e-12)
         return np.exp(out)
