@@ -456,11 +456,6 @@ class DLOTestbed:
             self.grip = None
         self.attached = False
 
-    def nearest_bead(self, point_world: np.ndarray, beyond: int = 0) -> int:
-        pts = np.array([self.p.getBasePositionAndOrientation(b, **self.pc)[0]
-                        for b in self.beads])
-        return int(np.argmin(np.linalg.norm(pts - point_world, axis=1)))
-
     def bead_positions(self) -> np.ndarray:
         return np.array([self.p.getBasePositionAndOrientation(b, **self.pc)[0]
                          for b in self.beads])

@@ -90,9 +90,8 @@ def _json(path: Path):
     return json.loads(path.read_text())
 
 
-@stage("report", inputs=INPUTS, params=["report"], outputs=["index.md", "index.html",
-                                                           "numbers.json", "figures/",
-                                                           "tables/"])
+@stage("report", inputs=INPUTS, params=["report"],
+       outputs=["index.md", "index.html", "numbers.json", "figures/", "tables/"])
 def report(ctx) -> None:
     """Regenerate the dissertation's tables and figures next to the published numbers."""
     import tomllib

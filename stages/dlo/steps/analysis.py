@@ -21,15 +21,6 @@ from pipeline import MFMError, stage
 RUNS = ("ft-fishing_line", "ft-rope", "fvt-fishing_line", "fvt-rope")
 
 
-def _angle(a, b):
-    import numpy as np
-
-    na = np.linalg.norm(a, axis=1)
-    nb = np.linalg.norm(b, axis=1)
-    c = (a * b).sum(axis=1) / np.maximum(na * nb, 1e-12)
-    return np.degrees(np.arccos(np.clip(c, -1.0, 1.0)))
-
-
 def summarise(run: dict, transient_s: float) -> dict:
     import numpy as np
 
@@ -65,8 +56,8 @@ def summarise(run: dict, transient_s: float) -> dict:
         })
     else:
         v_cmd, v_ref = run["command_velocity"], run["velocity_reference"]
-        a_fc = _angle(f[keep], v_cmd[keep])
-        a_dc = _angle(v_ref[keep], v_cmd[keep])
+        a_fc = offset_angle_deg(f[keep], v_cmd[keep])
+        a_dc = offset_angle_deg(v_ref[keep], v_cmd[keep])
         out.update({
             "u_f_mean": float(run["u_f"][keep].mean()), "u_f_std": float(run["u_f"][keep].std()),
             "angle_force_command_mean_deg": float(a_fc.mean()),
@@ -109,8 +100,13 @@ def cleat_summary(run: dict) -> dict:
             e = mag[m] - f_star
             out[f"{name}_force_error_mean_n"] = float(e.mean())
             out[f"{name}_force_error_std_n"] = float(e.std())
-            out[f"{name}_active_s"] = float(m.sum() / 500.0)
+            out[f"{name}_active_s"] = float(m.sum()) / _rate(run)
     return out
+
+
+def _rate(run: dict) -> float:
+    """The run's control rate (Hz), from its metadata."""
+    return float(run["meta"].get("control_hz", 500))
 
 
 def json_list(text: str) -> list:
@@ -130,6 +126,7 @@ def analysis(ctx) -> None:
 
     import numpy as np
 
+    from stages.dlo.analysis import offset_angle_deg
     from stages.dlo.logs import read_run
 
     a = ctx.params.table("dlo.analysis")
@@ -143,18 +140,19 @@ def analysis(ctx) -> None:
         run = read_run(path)
         name = path.stem
         table[name] = summarise(run, a["transient_s"])
-        step = max(1, int(round(500 / a["figure_hz"])))
+        step = max(1, int(round(_rate(run) / a["figure_hz"])))
         f = run["force"]
         fig = {"t": run["t"][::step], "force_mag": np.linalg.norm(f, axis=1)[::step],
                "inv_cond": run["inverse_condition_number"][::step],
                "grasp": run["grasp_position"][::step]}
         if table[name]["controller"] == "FT":
-            fig["offset_deg"] = _angle(f, run["force_reference"])[::step]
+            fig["offset_deg"] = offset_angle_deg(f, run["force_reference"])[::step]
         else:
             fig["u_f"] = run["u_f"][::step]
-            fig["angle_force_command_deg"] = _angle(f, run["command_velocity"])[::step]
-            fig["angle_desired_command_deg"] = _angle(run["velocity_reference"],
-                                                      run["command_velocity"])[::step]
+            v_cmd = run["command_velocity"]
+            fig["angle_force_command_deg"] = offset_angle_deg(f, v_cmd)[::step]
+            fig["angle_desired_command_deg"] = offset_angle_deg(run["velocity_reference"],
+                                                                v_cmd)[::step]
         # the step response (Figure 4.11): the first two seconds at full rate
         first = run["t"] <= 2.0
         fig["step_t"] = run["t"][first]
@@ -169,7 +167,7 @@ def analysis(ctx) -> None:
         raise MFMError(f"dlo.analysis: {cleat_path} is missing (the cleat task's FVT run)")
     crun = read_run(cleat_path)
     cleat = cleat_summary(crun)
-    step = max(1, int(round(500 / a["figure_hz"])))
+    step = max(1, int(round(_rate(crun) / a["figure_hz"])))
     series["cleat/t"] = crun["t"][::step]
     series["cleat/force_mag"] = np.linalg.norm(crun["force"], axis=1)[::step]
     series["cleat/phase"] = crun["phase"][::step].astype(np.float64)
