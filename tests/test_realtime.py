@@ -76,6 +76,44 @@ def test_fast_numpy_path_equals_the_torch_model():
         np.testing.assert_allclose(ours, ref, rtol=2e-4, atol=1e-6)
 
 
+def test_two_networks_in_lockstep_equal_each_torch_model():
+    """The estimator's path: a direction CNN and an MVE network with different input scales
+    and batch-norm statistics, through one FastNets, against each torch model alone."""
+    from stages.tactile.cnn import TactileCNN
+    from stages.tactile.realtime import FastNets
+
+    torch.manual_seed(4)
+    nets = []
+    for head, scale in (("direction", 150.0), ("variance", 90.0)):
+        net = TactileCNN(head=head).train()
+        for _ in range(3):
+            net(torch.randn(64, 1, 20, 20) * 200)
+        net.eval()
+        net.scale.fill_(scale)
+        nets.append(net)
+    fast = FastNets(nets)
+    x = torch.randn(4, 1, 20, 20) * 300
+    with torch.no_grad():
+        refs = [n(x).numpy() for n in nets]
+    for i, xi in enumerate(x.numpy()):
+        for ours, ref in zip(fast(xi), refs, strict=True):
+            np.testing.assert_allclose(ours, ref[i], rtol=2e-4, atol=1e-6)
+
+
+def test_scalar_uncertainty_equals_eq_3_4_vectorised():
+    from stages.tactile.cnn import uncertainty_deg, z_value
+    from stages.tactile.realtime import uncertainty_one
+
+    rng = np.random.default_rng(5)
+    theta = rng.uniform(-np.pi, np.pi, 200)
+    s, c = np.sin(theta), np.cos(theta)
+    vs, vc = rng.uniform(1e-5, 0.3, 200), rng.uniform(1e-5, 0.3, 200)
+    for conf in (0.8, 0.9, 0.99):
+        ref = uncertainty_deg(s, c, vs, vc, conf)
+        ours = [uncertainty_one(*v, z_value(conf)) for v in zip(s, c, vs, vc, strict=True)]
+        np.testing.assert_allclose(ours, ref, rtol=1e-9, atol=1e-9)
+
+
 def test_mfm_replay_command(tiny_ch3, tmp_path):
     session = tiny_ch3.root / "data_raw/tactile/ch3/session-01.mcap"
     r = tiny_ch3.mfm("replay", str(session), "--models", str(nets(tmp_path)))

@@ -42,8 +42,8 @@ class DirectionEstimator:
     def __init__(self, mean_net, var_net=None, *, baseline_frames: int = 250,
                  gate_window: int = 10, gate_threshold: float = 400.0, confidence: float = 0.9,
                  target_deg: float = 0.0, tolerance_deg: float = 15.0):
-        self.mean_net = FastCNN(mean_net)
-        self.var_net = FastCNN(var_net) if var_net is not None else None
+        self.nets = FastNets([mean_net] if var_net is None else [mean_net, var_net])
+        self.has_var = var_net is not None
         self.imager = TactileImager()
         self.baseline_frames = baseline_frames
         self.base: list[np.ndarray] = []
@@ -51,6 +51,9 @@ class DirectionEstimator:
         self.history: deque[np.ndarray] = deque(maxlen=gate_window + 1)
         self.gate_threshold = gate_threshold
         self.confidence = confidence
+        from stages.tactile.cnn import z_value
+
+        self.z = float(z_value(confidence))
         self.target, self.tolerance = target_deg, tolerance_deg
 
     def rebaseline(self) -> None:
@@ -74,76 +77,132 @@ class DirectionEstimator:
             np.abs(change - self.history[0]).sum()) >= self.gate_threshold
         if not active:
             return Estimate(time_ns, False, None, None, False, _ms(t0))
-        x = self.imager(change)[None]
-        sc = self.mean_net(x)
-        var = self.var_net(x) if self.var_net is not None else None
-        angle = math.degrees(math.atan2(sc[0], sc[1])) % 360.0
-        unc = None
-        if var is not None:
-            from stages.tactile.cnn import uncertainty_deg
-
-            unc = float(uncertainty_deg(sc[:1], sc[1:], var[:1], var[1:], self.confidence)[0])
+        out = self.nets(self.imager(change)[None])
+        s, c = float(out[0][0]), float(out[0][1])
+        angle = math.degrees(math.atan2(s, c)) % 360.0
+        unc = uncertainty_one(s, c, float(out[1][0]), float(out[1][1]), self.z) \
+            if self.has_var else None
         off = (angle - self.target + 180.0) % 360.0 - 180.0
         return Estimate(time_ns, True, angle, unc, abs(off) <= self.tolerance, _ms(t0))
 
 
-class FastCNN:
-    """A trained TactileCNN (eval mode) as plain float32 numpy for one image at a time.
+class FastNets:
+    """Trained TactileCNNs (eval mode) sharing one input image, as float32 numpy, one image at a
+    time: the real-time path's direction CNN and MVE network in lockstep.
 
-    Batch norm is folded into the convolutions and each convolution is one matrix product
-    W (C_out x 16 C_in) @ G (16 C_in x positions), where G gathers the 4x4 patches of the padded
-    input with an index array computed once: the product comes out channel-first, ready for the
-    next layer, and the gather costs a fraction of a strided im2col copy. For a single 20 x 20
-    image this is several times faster than torch's kernels (their per-call overhead dominates at
-    this size). Same outputs as the torch model."""
+    Batch norm and the input scale are folded into the convolutions, and each convolution is one
+    matrix product W (C_out x 16 C_in) @ G (16 C_in x positions), where G gathers the 4x4 patches
+    of the padded input with an index array computed once, so the product comes out
+    channel-first, ready for the next layer. The networks share the first layer's patches (one
+    product with their filters stacked) and run the later layers as one stacked product, and
+    every intermediate lives in a buffer allocated once: at this size the per-call overhead of
+    numpy (and far more so torch) costs as much as the arithmetic. Same outputs as the torch
+    models."""
+
+    def __init__(self, nets, size: int = 20):
+        nets = [n.eval() for n in nets]
+        self.direction = [n.head == "direction" for n in nets]
+        n, c_in, h = len(nets), int(nets[0].conv1.weight.shape[1]), size
+        folded = [_folded(net) for net in nets]  # per net: [(W, b)] * 3, W (C_out, 16 C_in)
+        self.steps = []
+        nxt = np.zeros((c_in, h + 2, h + 2), np.float32)  # the first layer's padded input
+        self.input = nxt[:, 1:-1, 1:-1]
+        for li in range(3):
+            pad = nxt
+            c_out, ho = folded[0][li][0].shape[0], (h + 2 - 4) // 2 + 1
+            idx = _patch_index(c_in, h + 2, ho)
+            ws, bs = [f[li][0] for f in folded], [f[li][1][:, None] for f in folded]
+            if li == 0:  # one input for all networks: one product, filters stacked
+                w, b = np.concatenate(ws), np.concatenate(bs)
+                y = np.empty((n * c_out, ho * ho), np.float32)
+                flat, axis, gat = pad.reshape(-1), 0, np.empty(idx.shape, np.float32)
+            else:        # each network its input: one stacked product
+                w, b = np.stack(ws), np.stack(bs)
+                y = np.empty((n, c_out, ho * ho), np.float32)
+                flat, axis = pad.reshape(n, -1), 1
+                gat = np.empty((n,) + idx.shape, np.float32)
+            tmp = np.empty(y.shape, np.float32)
+            shape = (n, c_out, ho, ho)
+            if li < 2:
+                nxt = np.zeros((n, c_out, ho + 2, ho + 2), np.float32)
+                out = nxt[:, :, 1:-1, 1:-1]
+            else:
+                self.act = np.empty((n, c_out * ho * ho), np.float32)  # the flattened last conv
+                out = self.act.reshape(shape)
+            self.steps.append((flat, idx, axis, gat, np.ascontiguousarray(w, np.float32),
+                               y, np.ascontiguousarray(b, np.float32), tmp, y.reshape(shape),
+                               tmp.reshape(shape), out))
+            c_in, h = c_out, ho
+        self.fc_w = np.ascontiguousarray(
+            np.stack([net.fc.weight.detach().numpy() for net in nets]), np.float32)
+        self.fc_b = np.stack([net.fc.bias.detach().numpy() for net in nets]).astype(np.float32)
+
+    def __call__(self, image: np.ndarray) -> list[np.ndarray]:
+        """(C, 20, 20) image -> each network's 2 outputs (unit (sin, cos), or variances)."""
+        self.input[...] = image
+        for flat, idx, axis, gat, w, y, b, tmp, y4, tmp4, nxt in self.steps:
+            np.take(flat, idx, axis=axis, out=gat)
+            np.matmul(w, gat, out=y)
+            np.add(y, b, out=y)
+            np.multiply(y, 0.01, out=tmp)
+            np.maximum(y4, tmp4, out=nxt)  # leaky ReLU (slope 0.01 < 1)
+        out = np.matmul(self.fc_w, self.act[:, :, None])[:, :, 0] + self.fc_b
+        return [o / max(math.sqrt(float(o @ o)), 1e-12) if d else np.exp(o)
+                for d, o in zip(self.direction, out, strict=True)]
+
+
+class FastCNN:
+    """One trained TactileCNN through :class:`FastNets`: (C, 20, 20) image -> its 2 outputs."""
 
     def __init__(self, net, size: int = 20):
-        import torch
-
-        net = net.eval()
-        self.head = net.head
-        self.scale = float(net.scale)
-        self.layers = []
-        c_in, h = int(net.conv1.weight.shape[1]), size
-        with torch.no_grad():
-            for conv, bn in ((net.conv1, None), (net.conv2, net.bn2), (net.conv3, net.bn3)):
-                w = conv.weight.double().numpy()
-                b = conv.bias.double().numpy()
-                if bn is not None:
-                    g = (bn.weight / torch.sqrt(bn.running_var + bn.eps)).double().numpy()
-                    w = w * g[:, None, None, None]
-                    b = (b - bn.running_mean.double().numpy()) * g + bn.bias.double().numpy()
-                c_out = w.shape[0]
-                ho = (h + 2 - 4) // 2 + 1
-                buf = np.zeros((c_in, h + 2, h + 2), np.float32)   # zero border = padding 1
-                self.layers.append((np.ascontiguousarray(w.reshape(c_out, -1), np.float32),
-                                    b.astype(np.float32)[:, None], buf,
-                                    self._patch_index(c_in, h + 2, ho), ho))
-                c_in, h = c_out, ho
-            self.fc_w = np.ascontiguousarray(net.fc.weight.numpy(), np.float32)
-            self.fc_b = net.fc.bias.numpy().astype(np.float32)
-
-    @staticmethod
-    def _patch_index(c: int, hp: int, ho: int) -> np.ndarray:
-        """(16 C, Ho * Wo) flat indices into a padded (C, hp, hp) input of the 4x4, stride 2
-        patches, rows ordered (channel, ky, kx) like a torch conv weight's flattening."""
-        ch, ky, kx = np.meshgrid(np.arange(c), np.arange(4), np.arange(4), indexing="ij")
-        oy, ox = np.meshgrid(np.arange(ho), np.arange(ho), indexing="ij")
-        rows = (ch * hp * hp + ky * hp + kx).reshape(-1, 1)
-        cols = (2 * oy * hp + 2 * ox).reshape(1, -1)
-        return (rows + cols).astype(np.intp)
+        self.nets = FastNets([net], size)
 
     def __call__(self, image: np.ndarray) -> np.ndarray:
-        """(C, 20, 20) image -> the 2 outputs (unit (sin, cos), or variances)."""
-        x = np.asarray(image, dtype=np.float32) / self.scale
-        for w, b, buf, idx, ho in self.layers:
-            buf[:, 1:-1, 1:-1] = x
-            y = w @ buf.reshape(-1)[idx] + b
-            x = np.where(y > 0, y, 0.01 * y).reshape(-1, ho, ho)   # leaky ReLU
-        out = self.fc_w @ x.reshape(-1) + self.fc_b
-        if self.head == "direction":
-            return out / max(float(np.linalg.norm(out)), 1e-12)
-        return np.exp(out)
+        return self.nets(image)[0]
+
+
+def _folded(net) -> list[tuple[np.ndarray, np.ndarray]]:
+    """A TactileCNN's three convolutions as (W (C_out, 16 C_in), b), in float64: the input
+    scale folded into the first (the convolution is linear), batch norm into the others."""
+    import torch
+
+    layers = []
+    with torch.no_grad():
+        for name in ("1", "2", "3"):
+            conv, bn = getattr(net, "conv" + name), getattr(net, "bn" + name, None)
+            w, b = conv.weight.double().numpy(), conv.bias.double().numpy()
+            if name == "1":
+                w = w / float(net.scale)
+            if bn is not None:
+                g = (bn.weight / torch.sqrt(bn.running_var + bn.eps)).double().numpy()
+                w = w * g[:, None, None, None]
+                b = (b - bn.running_mean.double().numpy()) * g + bn.bias.double().numpy()
+            layers.append((w.reshape(w.shape[0], -1), b))
+    return layers
+
+
+def _patch_index(c: int, hp: int, ho: int) -> np.ndarray:
+    """(16 C, Ho * Wo) flat indices into a padded (C, hp, hp) input of the 4x4, stride 2
+    patches, rows ordered (channel, ky, kx) like a torch conv weight's flattening."""
+    ch, ky, kx = np.meshgrid(np.arange(c), np.arange(4), np.arange(4), indexing="ij")
+    oy, ox = np.meshgrid(np.arange(ho), np.arange(ho), indexing="ij")
+    rows = (ch * hp * hp + ky * hp + kx).reshape(-1, 1)
+    cols = (2 * oy * hp + 2 * ox).reshape(1, -1)
+    return (rows + cols).astype(np.intp)
+
+
+def uncertainty_one(sin: float, cos: float, var_sin: float, var_cos: float, z: float) -> float:
+    """Eq. 3.4 for one estimate in plain floats (stages.tactile.cnn.uncertainty_deg is the
+    vectorised form; at one frame its array overhead costs 50 us): the largest offset, degrees,
+    of the four bound combinations' angles from the point estimate."""
+    theta = math.atan2(sin, cos)
+    ds, dc = z * math.sqrt(var_sin), z * math.sqrt(var_cos)
+    worst = 0.0
+    for s in (sin - ds, sin + ds):
+        for c in (cos - dc, cos + dc):
+            d = math.atan2(s, c) - theta
+            worst = max(worst, abs(math.degrees(math.atan2(math.sin(d), math.cos(d)))))
+    return worst
 
 
 def _ms(t0: float) -> float:
