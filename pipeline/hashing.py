@@ -16,6 +16,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import subprocess
 import time
 from collections.abc import Iterable
 from functools import lru_cache
@@ -248,6 +249,20 @@ def _imports(tree: ast.AST, modname: str, is_pkg: bool) -> list[str]:
     return names
 
 
+CODE_VERSION = "code:version"   # a stage dep: the checkout's `git describe` is part of its key
+
+
+def code_version(folder: Path) -> str:
+    """``git describe --always --dirty --tags`` of the checkout holding ``folder``, or why not."""
+    try:
+        out = subprocess.run(["git", "describe", "--always", "--dirty", "--tags"], cwd=folder,
+                             capture_output=True, text=True, timeout=10)
+    except (OSError, subprocess.SubprocessError):
+        return "unknown (git not available)"
+    return out.stdout.strip() if out.returncode == 0 and out.stdout.strip() else \
+        "unknown (not a git checkout)"
+
+
 class CodeHasher:
     """Per-file AST hashes and import lists, cached by stat like file contents."""
 
@@ -283,6 +298,11 @@ class CodeHasher:
             self.cache.dirty = True
         self._memo[key] = info
         return info
+
+    def module_dir(self, modname: str) -> Path:
+        """The real folder of a module's file (symlinks resolved): where its checkout is."""
+        path = _module_file(self.root, modname)
+        return (path.resolve().parent if path is not None else self.root.resolve())
 
     def module_closure(self, modname: str) -> dict[str, str]:
         """{relative file path: AST hash} of a module and the local modules it imports."""

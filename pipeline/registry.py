@@ -56,7 +56,9 @@ class Stage:
     whose whole content is the output. For a recording stage the output folder is the raw-data
     folder (data_raw/) and its outputs are raw files that are never overwritten.
     ``deps`` are files or folders under the workspace root that are not produced by any stage (a
-    checkpoint, real logs); ``param:KEY`` names a params key whose value is such a path.
+    checkpoint, real logs); ``param:KEY`` names a params key whose value is such a path;
+    ``code:version`` makes the checkout's ``git describe`` part of the key (a stage whose outputs
+    state the code version, like the report, is stale after every commit, as its statement is).
     """
 
     __slots__ = ("name", "decl", "item", "inputs", "params", "outputs", "deps", "upstream")

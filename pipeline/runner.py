@@ -22,7 +22,17 @@ from typing import Any
 
 from .dag import Graph, build_graph
 from .errors import MFMError
-from .hashing import CodeHasher, StatCache, manifest, path_hash, sha256_json, tree_hash, walk_files
+from .hashing import (
+    CODE_VERSION,
+    CodeHasher,
+    StatCache,
+    code_version,
+    manifest,
+    path_hash,
+    sha256_json,
+    tree_hash,
+    walk_files,
+)
 from .lockfile import LOCK_VERSION, environment, read_lock, write_json_atomic
 from .params import Params, load_params
 from .registry import Stage, expand, load_declarations
@@ -116,6 +126,8 @@ class Engine:
     def dep_paths(self, st: Stage) -> dict[str, Path]:
         out: dict[str, Path] = {}
         for d in st.deps:
+            if d == CODE_VERSION:
+                continue
             if d.startswith("param:"):
                 key = d[len("param:") :]
                 if key not in self.params.values:
@@ -136,6 +148,8 @@ class Engine:
                 k = d[len("param:") :]
                 params[k] = self.params.values.get(k)
         deps = {d: path_hash(p, self.cache)["hash"] for d, p in self.dep_paths(st).items()}
+        if CODE_VERSION in st.deps:
+            deps[CODE_VERSION] = code_version(self.code.module_dir(st.module))
         return {
             "stage": st.name,
             "code": self.code.module_closure(st.module),
@@ -201,7 +215,9 @@ class Engine:
                                else f"input {u} {'added' if u in new_i else 'removed'}")
         old_d, new_d = entry.get("deps", {}), parts["deps"]
         for d in sorted(set(old_d) | set(new_d)):
-            if old_d.get(d) != new_d.get(d):
+            if d == CODE_VERSION and old_d.get(d) != new_d.get(d):
+                reasons.append(f"code version {old_d.get(d)} -> {new_d.get(d)}")
+            elif old_d.get(d) != new_d.get(d):
                 reasons.append(f"dep {d} {'missing' if new_d.get(d) == 'missing' else 'changed'}")
         if entry.get("outputs_declared", parts["outputs"]) != parts["outputs"]:
             reasons.append("declared outputs changed")

@@ -487,3 +487,51 @@ def TOY_PARAMS_WITH(**changes):
         old, new = repl[k]
         text = text.replace(old, new.format(v))
     return text
+
+
+def test_code_version_dep_makes_a_stage_stale_after_a_commit(empty_ws):
+    """A stage that states the code version (the report) declares deps=["code:version"]: it is
+    up to date until the next commit, then stale with the two versions named, and its rerun
+    states the new one; a stage without the dep is untouched."""
+    import subprocess
+
+    ws = empty_ws
+    ws.write("toy/s.py", """
+        from pathlib import Path
+
+        from pipeline import stage
+        from pipeline.hashing import CODE_VERSION, code_version
+
+        @stage("stamp", deps=[CODE_VERSION], outputs=["v"])
+        def stamp(ctx):
+            (ctx.out / "v").write_text(code_version(Path(__file__).resolve().parent))
+
+        @stage("plain", outputs=["p"])
+        def plain(ctx):
+            (ctx.out / "p").write_text("p")
+    """)
+    ws.write("toy/registry.py", "import toy.s  # noqa\n")
+    ws.params("")
+    ws.write(".gitignore", "artifacts/\ncounts/\n__pycache__/\n")
+
+    def git(*args):
+        return subprocess.run(["git", "-c", "user.name=t", "-c", "user.email=t@t", *args],
+                              cwd=ws.root, check=True, capture_output=True, text=True).stdout
+
+    git("init", "-q")
+    git("add", "-A")
+    git("commit", "-q", "-m", "one")
+    first = git("rev-parse", "--short", "HEAD").strip()
+    ws.mfm("run")
+    assert ws.out("stamp", "v").read_text().startswith(first[:4])
+    assert ws.mfm("status").returncode == 0
+    ws.write("notes.txt", "x")
+    git("add", "notes.txt")
+    git("commit", "-q", "-m", "two")
+    second = git("describe", "--always", "--dirty", "--tags").strip()
+    st = ws.mfm("status", check=False)
+    assert st.returncode == 1
+    assert f"stamp: code version {first}" in st.stdout and f"-> {second}" in st.stdout
+    assert "plain" not in st.stdout.replace("up to date", "")
+    ws.mfm("run")
+    assert ws.out("stamp", "v").read_text() == second

@@ -18,6 +18,7 @@ import math
 from pathlib import Path
 
 from pipeline import stage
+from pipeline.hashing import CODE_VERSION, code_version
 
 INPUTS = ["tactile.record@ch2", "tactile.record@ch3", "tactile.trials@ch3", "tactile.labels@ch3",
           "tactile.undersample@ch3", "tactile.images@ch3", "tactile.hmm@ch2", "tactile.cnn@ch3",
@@ -90,7 +91,7 @@ def _json(path: Path):
     return json.loads(path.read_text())
 
 
-@stage("report", inputs=INPUTS, params=["report"],
+@stage("report", inputs=INPUTS, params=["report"], deps=[CODE_VERSION],
        outputs=["index.md", "index.html", "numbers.json", "figures/", "tables/"])
 def report(ctx) -> None:
     """Regenerate the dissertation's tables and figures next to the published numbers."""
@@ -548,7 +549,6 @@ def _simulator_checks(ctx, rep: Report, out: Path) -> None:
 def _provenance(ctx) -> dict:
     import hashlib
     import json
-    import subprocess
 
     lock_path = ctx.root / "artifacts" / "mfm.lock"
     stages = {}
@@ -561,13 +561,8 @@ def _provenance(ctx) -> dict:
                 stages[name] = {"key": e.get("key"), "outputs_hash": e.get("outputs_hash")}
                 env = env or e.get("env", {})
     digest = hashlib.sha256(json.dumps(stages, sort_keys=True).encode()).hexdigest()
-    try:
-        code_dir = Path(__file__).resolve().parents[2]     # the checkout holding stages/
-        version = subprocess.run(["git", "describe", "--always", "--dirty", "--tags"],
-                                 cwd=code_dir, capture_output=True, text=True, timeout=10
-                                 ).stdout.strip() or "unknown (not a git checkout)"
-    except (OSError, subprocess.SubprocessError):
-        version = "unknown (git not available)"
+    # what the engine keyed this stage on (deps=[CODE_VERSION]): the checkout of this file
+    version = code_version(Path(__file__).resolve().parent)
     raw = {n: s["outputs_hash"] for n, s in stages.items() if ".record" in n}
     return {"profile": ctx.profile, "code_version": version, "lock_hash_inputs": digest,
             "raw_data_hashes": raw, "raw_log_dates": _log_dates(ctx),
