@@ -216,7 +216,7 @@ class Engine:
         old_d, new_d = entry.get("deps", {}), parts["deps"]
         for d in sorted(set(old_d) | set(new_d)):
             if d == CODE_VERSION and old_d.get(d) != new_d.get(d):
-                reasons.append(f"code version {old_d.get(d)} -> {new_d.get(d)}")
+                reasons.append(f"code version {old_d.get(d, 'not recorded')} -> {new_d.get(d)}")
             elif old_d.get(d) != new_d.get(d):
                 reasons.append(f"dep {d} {'missing' if new_d.get(d) == 'missing' else 'changed'}")
         if entry.get("outputs_declared", parts["outputs"]) != parts["outputs"]:
