@@ -302,10 +302,11 @@ def _chapter3(ctx, rep: Report, pub: dict, out: Path) -> None:
     cnn = ctx.input("tactile.cnn@ch3")
     tr = _read_table(cnn / "train_history.parquet")
     te = _read_table(cnn / "test_history.parquet")
-    train = {int(f): (np.asarray(tr["iteration"])[tr["fold"] == f],
-                      np.asarray(tr["batch_mse"])[tr["fold"] == f]) for f in set(tr["fold"])}
-    test = {int(f): (np.asarray(te["epoch"])[te["fold"] == f],
-                     np.asarray(te["test_mse"])[te["fold"] == f]) for f in set(te["fold"])}
+    # the histories number folds from 0, the tables (and the dissertation) from 1
+    train = {int(f) + 1: (np.asarray(tr["iteration"])[tr["fold"] == f],
+                          np.asarray(tr["batch_mse"])[tr["fold"] == f]) for f in set(tr["fold"])}
+    test = {int(f) + 1: (np.asarray(te["epoch"])[te["fold"] == f],
+                         np.asarray(te["test_mse"])[te["fold"] == f]) for f in set(te["fold"])}
     figures.loss_curves(train, test, out / "figures" / "fig3_4_loss.png")
     body.append(("figure", "fig3_4_loss.png", "Figure 3.4: training-batch MSE per iteration "
                  "and test MSE per epoch, per fold."))
