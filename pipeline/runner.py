@@ -215,9 +215,11 @@ class Engine:
                                else f"input {u} {'added' if u in new_i else 'removed'}")
         old_d, new_d = entry.get("deps", {}), parts["deps"]
         for d in sorted(set(old_d) | set(new_d)):
-            if d == CODE_VERSION and old_d.get(d) != new_d.get(d):
+            if old_d.get(d) == new_d.get(d):
+                continue
+            if d == CODE_VERSION:
                 reasons.append(f"code version {old_d.get(d, 'not recorded')} -> {new_d.get(d)}")
-            elif old_d.get(d) != new_d.get(d):
+            else:
                 reasons.append(f"dep {d} {'missing' if new_d.get(d) == 'missing' else 'changed'}")
         if entry.get("outputs_declared", parts["outputs"]) != parts["outputs"]:
             reasons.append("declared outputs changed")

@@ -523,7 +523,7 @@ def test_code_version_dep_makes_a_stage_stale_after_a_commit(empty_ws):
     git("commit", "-q", "-m", "one")
     first = git("rev-parse", "--short", "HEAD").strip()
     ws.mfm("run")
-    assert ws.out("stamp", "v").read_text().startswith(first[:4])
+    assert ws.out("stamp", "v").read_text() == first
     assert ws.mfm("status").returncode == 0
     ws.write("notes.txt", "x")
     git("add", "notes.txt")
@@ -532,6 +532,6 @@ def test_code_version_dep_makes_a_stage_stale_after_a_commit(empty_ws):
     st = ws.mfm("status", check=False)
     assert st.returncode == 1
     assert f"stamp: code version {first}" in st.stdout and f"-> {second}" in st.stdout
-    assert "plain" not in st.stdout.replace("up to date", "")
+    assert "plain" not in st.stdout   # status lists the stale stages only
     ws.mfm("run")
     assert ws.out("stamp", "v").read_text() == second

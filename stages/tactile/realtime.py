@@ -42,6 +42,8 @@ class DirectionEstimator:
     def __init__(self, mean_net, var_net=None, *, baseline_frames: int = 250,
                  gate_window: int = 10, gate_threshold: float = 400.0, confidence: float = 0.9,
                  target_deg: float = 0.0, tolerance_deg: float = 15.0):
+        from stages.tactile.cnn import z_value  # imports torch: only once an estimator is made
+
         self.nets = FastNets([mean_net] if var_net is None else [mean_net, var_net])
         self.has_var = var_net is not None
         self.imager = TactileImager()
@@ -51,8 +53,6 @@ class DirectionEstimator:
         self.history: deque[np.ndarray] = deque(maxlen=gate_window + 1)
         self.gate_threshold = gate_threshold
         self.confidence = confidence
-        from stages.tactile.cnn import z_value
-
         self.z = float(z_value(confidence))
         self.target, self.tolerance = target_deg, tolerance_deg
 
