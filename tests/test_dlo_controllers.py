@@ -97,6 +97,29 @@ def test_dls_inverse_and_inverse_condition_number():
     assert icn == pytest.approx(s[-1] / s[0])
 
 
+def test_joint_limit_avoidance_moves_in_the_null_space_and_away_from_the_limits():
+    from scipy.linalg import null_space
+
+    rng = np.random.default_rng(4)
+    j = rng.normal(size=(6, 7))
+    v = np.array([0.01, -0.02, 0.03])
+    limits = np.array([[-2.0, 2.0]] * 7)
+    q = rng.uniform(-1.9, 1.9, 7)
+    plain, _ = dls_joint_velocity(j, v, np.zeros(3), damping=1e-6)
+    qd, _ = dls_joint_velocity(j, v, np.zeros(3), damping=1e-6, q=q, limits=limits,
+                               k_limits=5.0)
+    extra = qd - plain
+    n = null_space(j)                       # the arm's self-motion (one direction for 6 x 7)
+    assert n.shape == (7, 1)
+    # the hand's twist is unchanged: the added motion is a self-motion ...
+    np.testing.assert_allclose(j @ qd, j @ plain, atol=1e-8)
+    np.testing.assert_allclose(extra, n @ (n.T @ extra), atol=1e-8)
+    # ... down the gradient of H = sum(((q - mid) / span)^2) / 2, i.e. -k n n^T grad H
+    grad = (q - limits.mean(axis=1)) / (limits[:, 1] - limits[:, 0]) ** 2
+    np.testing.assert_allclose(extra, -5.0 * n @ (n.T @ grad), atol=1e-8)
+    assert grad @ extra < 0
+
+
 def test_rise_time_and_errors_on_synthetic_signals():
     t = np.arange(0, 5, 0.002)
     tau = 0.2
@@ -133,3 +156,39 @@ def test_loop_transfer_equals_eq_4_11_evaluated_directly():
     # a PID force compensator adds -ki/w^2 to Re H: no sector bound survives at low frequency
     r = circle_criterion(num, den, 1.0, np.logspace(-4, 2, 2000))
     assert not r["stable"] and r["at_w"] < 1e-3
+
+
+def _around(centre_yz, radius, a0, a1, x=0.75, n=60):
+    """Points on a circle about a horn's axis (along x), at angles measured as seen from the
+    robot (looking along +x, so the robot's left, +y, is on the left of the picture)."""
+    a = np.linspace(a0, a1, n)
+    return np.stack([np.full(n, x), centre_yz[0] - radius * np.cos(a),
+                     centre_yz[1] + radius * np.sin(a)], axis=1)
+
+
+def test_horn_wraps_tell_a_figure_eight_from_a_loop_round_both_horns():
+    from stages.dlo.analysis import horn_wraps, is_figure_eight
+
+    horns = {"horns_yz": [[0.0, 0.3], [0.0, 0.5]], "horn_reach_m": 0.04,
+             "horn_x_range": [0.70, 0.80]}
+    r = 0.025
+    # an eight: under the bottom horn counterclockwise from its left (180 -> 360 + 30 deg,
+    # i.e. 210 deg), across, over the top horn clockwise (150 -> -30 deg, 180 deg)
+    eight = np.concatenate([
+        _around(horns["horns_yz"][0], r, math.pi, 2 * math.pi + math.radians(30)),
+        _around(horns["horns_yz"][1], r, math.radians(150), math.radians(-30))])
+    w = horn_wraps(eight, horns)
+    assert w[0] == pytest.approx(210.0, abs=0.5)
+    assert w[1] == pytest.approx(-180.0, abs=0.5)
+    assert is_figure_eight(w)
+    # a loop round both: the same sense on both horns
+    loop = np.concatenate([
+        _around(horns["horns_yz"][0], r, math.pi, 2 * math.pi),
+        _around(horns["horns_yz"][1], r, 0.0, math.pi)])
+    w = horn_wraps(loop, horns)
+    assert w == pytest.approx([180.0, 180.0], abs=0.5)
+    assert not is_figure_eight(w)
+    # points in front of the horns' tips (x out of range) are not on the horns
+    off = eight.copy()
+    off[:, 0] = 0.5
+    assert horn_wraps(off, horns) == [0.0, 0.0]

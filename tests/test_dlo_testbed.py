@@ -104,13 +104,17 @@ def test_ziegler_nichols_finds_the_ultimate_gain_of_a_sampled_loop():
     assert zn["zn_kp"] == pytest.approx(0.8 * zn["k_u"])
 
 
-def test_tension_control_encoder_matches_mcap_ros2_and_decodes_in_bulk():
+def _ros2_codec(msgtype: str):
+    """mcap-ros2-support's encoder and decoder of one of our schemas (the reference)."""
     pytest.importorskip("mcap_ros2")
     from mcap_ros2._dynamic import generate_dynamic, serialize_dynamic
 
-    t = "mfm_msgs/msg/TensionControl"
-    enc = serialize_dynamic(t, SCHEMAS[t])[t]
-    dec = generate_dynamic(t, SCHEMAS[t])[t]
+    return (serialize_dynamic(msgtype, SCHEMAS[msgtype])[msgtype],
+            generate_dynamic(msgtype, SCHEMAS[msgtype])[msgtype])
+
+
+def test_tension_control_encoder_matches_mcap_ros2_and_decodes_in_bulk():
+    enc, dec = _ros2_codec("mfm_msgs/msg/TensionControl")
     rnd = random.Random(2)
     payloads, rows = [], []
     for _ in range(20):
@@ -136,6 +140,23 @@ def test_tension_control_encoder_matches_mcap_ros2_and_decodes_in_bulk():
         assert bool(bulk["active"][i]) == active
         np.testing.assert_array_equal(bulk["command_velocity"][i], vals[14:17])
         assert bulk["inverse_condition_number"][i] == vals[17]
+
+
+def test_pose_array_encoder_matches_mcap_ros2():
+    enc, dec = _ros2_codec("geometry_msgs/msg/PoseArray")
+    rnd = random.Random(3)
+    for n in (0, 1, 7):
+        stamp = rnd.randrange(10**18)
+        sec, nsec = divmod(stamp, 10**9)
+        pts = [[rnd.uniform(-1, 1) for _ in range(3)] for _ in range(n)]
+        msg = {"header": {"stamp": {"sec": sec, "nanosec": nsec}, "frame_id": "world"},
+               "poses": [{"position": {"x": p[0], "y": p[1], "z": p[2]},
+                          "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}}
+                         for p in pts]}
+        data = cdr.pose_array(stamp, "world", pts)
+        assert data == enc(msg)
+        back = dec(data)
+        assert [[q.position.x, q.position.y, q.position.z] for q in back.poses] == pts
 
 
 def test_reading_a_log_without_the_control_topic_names_file_and_topic(tmp_path):

@@ -97,3 +97,19 @@ def test_publish_copies_a_report_into_reports_and_refuses_a_smoke_one(smoke, tmp
     assert (dest / "README.md").read_text() == "kept\n" and not (dest / "stale.png").exists()
     assert (dest / "index.html").read_bytes() == (src / "index.html").read_bytes()
     assert len(list((dest / "figures").glob("*.png"))) == len(list((src / "figures").glob("*.png")))
+
+
+def test_cleat_run_ends_in_a_figure_eight_with_fvt_in_phases_1_and_4(smoke):
+    """The simulated 4.5.2: the rope's logged centreline after phase 4 wraps the two horns in
+    opposite senses (stages.dlo.analysis.horn_wraps), and FVT regulated in phases 1 and 4."""
+    import json
+
+    from stages.dlo.logs import read_run
+
+    cleat = json.loads((smoke.root / "artifacts" / "dlo.analysis" / "cleat.json").read_text())
+    bottom, top = cleat["horn_wrap_after_deg"]["phase4"]
+    assert cleat["figure_eight"] and abs(bottom) >= 90 and abs(top) >= 90 and bottom * top < 0
+    assert cleat["phase1_active_s"] > 0.5 and cleat["phase4_active_s"] > 0.5
+    run = read_run(smoke.root / "data_raw" / "dlo" / "cleat" / "fvt-rope.mcap")
+    assert len(run["shapes"]) > 10 and run["shapes"][0][1].shape[1] == 3
+    assert json.loads(run["meta"]["figure_eight"]) is True

@@ -3,7 +3,8 @@
 Error in force magnitude = |f| - f* (N; positive when the DLO is too taut). Offset angle of the
 3-D force vector = the angle between measured and reference force vectors (degrees). The 95 %
 rise time of a step: from the step's onset t0 to the first time the force magnitude reaches
-f0 + 0.95 (f* - f0), f0 being the magnitude at the onset.
+f0 + 0.95 (f* - f0), f0 being the magnitude at the onset. Wraps around the cleat's horns:
+``horn_wraps``.
 """
 
 from __future__ import annotations
@@ -41,3 +42,38 @@ def rise_time_95(t: np.ndarray, magnitude: np.ndarray, f_star: float, t0: float)
 def mean_std(x: np.ndarray) -> tuple[float, float]:
     x = np.asarray(x, float)
     return float(x.mean()), float(x.std())
+
+
+def horn_wraps(points: np.ndarray, horns: dict) -> list[float]:
+    """How far a DLO centreline goes around each horn of a cleat, in signed degrees.
+
+    ``points`` (n, 3): the centreline in the world frame, from the anchored end to the hand.
+    ``horns``: ``horns_yz`` (the horns' (y, z) centres; their axes are along x),
+    ``horn_reach_m`` (a point within this distance of an axis lies on that horn) and
+    ``horn_x_range`` (the x extent of the horns). For each horn, the angle about its axis swept
+    by the first consecutive run of on-horn points from the anchored end, positive
+    counterclockwise as seen from the robot (looking along +x, world +y to the left). A
+    figure-eight wraps the two horns in opposite senses; a plain loop round both, in the same
+    sense."""
+    pts = np.asarray(points, float)
+    x0, x1 = horns["horn_x_range"]
+    out = []
+    for y, z in horns["horns_yz"]:
+        d = np.stack([-(pts[:, 1] - y), pts[:, 2] - z], axis=1)   # seen from the robot
+        near = (np.linalg.norm(d, axis=1) < horns["horn_reach_m"]) & (pts[:, 0] >= x0) & (
+            pts[:, 0] <= x1)
+        idx = np.flatnonzero(near)
+        gaps = np.flatnonzero(np.diff(idx) > 1)
+        run = idx[: gaps[0] + 1] if len(gaps) else idx
+        if len(run) < 2:
+            out.append(0.0)
+            continue
+        ang = np.unwrap(np.arctan2(d[run, 1], d[run, 0]))
+        out.append(float(np.degrees(ang[-1] - ang[0])))
+    return out
+
+
+def is_figure_eight(wraps: list[float], at_least_deg: float = 90.0) -> bool:
+    """Both horns wrapped at least ``at_least_deg``, in opposite senses."""
+    return (len(wraps) == 2 and min(abs(w) for w in wraps) >= at_least_deg
+            and wraps[0] * wraps[1] < 0)

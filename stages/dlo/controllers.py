@@ -180,17 +180,31 @@ def velocity_profile(poses: np.ndarray, t_demo: np.ndarray, t_sub: float, contro
 
 
 def dls_joint_velocity(jacobian: np.ndarray, v_linear: np.ndarray, orientation_error: np.ndarray,
-                       k_orientation: float = 2.0, damping: float = 0.01
-                       ) -> tuple[np.ndarray, float]:
+                       k_orientation: float = 2.0, damping: float = 0.01,
+                       q: np.ndarray | None = None, limits: np.ndarray | None = None,
+                       k_limits: float = 0.0) -> tuple[np.ndarray, float]:
     """Joint velocities for a linear end-effector velocity with the orientation held, through a
     damped-least-squares inverse of the 6 x n geometric Jacobian; also the inverse condition
     number sigma_min / sigma_max of its 3 x n linear block (the manipulability the dissertation
     plots; the full 6 x n mixes metres and radians). ``orientation_error`` is the rotation
-    vector of R_des R^T."""
+    vector of R_des R^T.
+
+    With ``q``, ``limits`` (n x 2) and ``k_limits`` > 0 a redundant arm also moves, in the
+    Jacobian's null space, down the gradient of Liegeois' joint-limit criterion
+    H = sum(((q - q_mid) / (q_max - q_min))^2) / 2, at ``k_limits`` times it: the self-motion a
+    7-DOF arm has with the hand's pose fixed keeps its joints off their limits (without it the
+    wrist can ride on them, and every limit impulse reaches the wrist sensor) and leaves the
+    hand's twist unchanged."""
     twist = np.concatenate([np.asarray(v_linear, float), k_orientation * np.asarray(
         orientation_error, float)])
     j = np.asarray(jacobian, float)
     jj = j @ j.T + damping**2 * np.eye(6)
     qdot = j.T @ np.linalg.solve(jj, twist)
+    if k_limits > 0.0 and q is not None and limits is not None:
+        j_pinv = j.T @ np.linalg.inv(jj)
+        lim = np.asarray(limits, float)
+        mid, span = lim.mean(axis=1), lim[:, 1] - lim[:, 0]
+        grad = (np.asarray(q, float) - mid) / span ** 2
+        qdot = qdot - (np.eye(j.shape[1]) - j_pinv @ j) @ (k_limits * grad)
     s = np.linalg.svd(j[:3], compute_uv=False)
     return qdot, float(s[-1] / s[0])

@@ -17,13 +17,14 @@ from stages.logs.reader import (
 
 CONTROL = "/dlo/control"
 PHASE = "/dlo/phase"
+SHAPE = "/sim/dlo/shape"
 DEMO = "/demo/pose"
 
 
 def read_run(path: Path) -> dict:
     """One controller run: the TensionControl fields (t in s from the first message), the
     phase names and boundaries, and the run's metadata."""
-    scan = scan_mcap(path, {CONTROL, PHASE})
+    scan = scan_mcap(path, {CONTROL, PHASE, SHAPE})
     if CONTROL not in scan.topics:
         raise LogError(path, f"no {CONTROL} topic (mfm_msgs/msg/TensionControl) in the log; "
                        f"topics present: {sorted(scan.topics)}")
@@ -56,6 +57,14 @@ def read_run(path: Path) -> dict:
             st = msg.header.stamp
             events.append(((st.sec * 1_000_000_000 + st.nanosec - t0) / 1e9, msg.phase,
                            msg.event))
+    shapes = []
+    if SHAPE in scan.topics:      # simulated runs only: the DLO's centreline (world frame)
+        sh = scan.topics[SHAPE]
+        for msg in decode_generic(sh.schema, scan.schemas[sh.schema], sh.payloads):
+            st = msg.header.stamp
+            shapes.append(((st.sec * 1_000_000_000 + st.nanosec - t0) / 1e9, np.array(
+                [[q.position.x, q.position.y, q.position.z] for q in msg.poses])))
+    data["shapes"] = shapes
     data["t"] = (data["stamp"] - t0) / 1e9
     data["phases"] = json.loads(run.get("phases", '["run"]'))
     data["events"] = events

@@ -30,6 +30,7 @@ TOPICS = {
     "/wam/wrench": "geometry_msgs/msg/WrenchStamped",
     "/wam/joint_states": "sensor_msgs/msg/JointState",
     "/dlo/phase": "mfm_msgs/msg/PhaseEvent",
+    "/sim/dlo/shape": "geometry_msgs/msg/PoseArray",
 }
 DEMO_TOPICS = {"/demo/pose": "geometry_msgs/msg/PoseStamped"}
 TASK_FRAME = "task"
@@ -73,7 +74,11 @@ def encode_run(log, t0_ns: int) -> list[tuple[str, int, bytes]]:
     for t, phase, event in log.events:
         stamp = t0_ns + int(round(t * 1e9))
         out.append(("/dlo/phase", stamp, cdr.phase_event(stamp, TASK_FRAME, phase, event)))
-    order = {"/dlo/phase": 0, "/dlo/control": 1, "/wam/wrench": 2, "/wam/joint_states": 3}
+    for t, pts in log.shapes:
+        stamp = t0_ns + int(round(t * 1e9))
+        out.append(("/sim/dlo/shape", stamp, cdr.pose_array(stamp, "world", pts.tolist())))
+    order = {"/dlo/phase": 0, "/dlo/control": 1, "/wam/wrench": 2, "/wam/joint_states": 3,
+             "/sim/dlo/shape": 4}
     out.sort(key=lambda m: (m[1], order[m[0]]))
     return out
 
@@ -142,8 +147,7 @@ def cleat_run(job: dict) -> dict:
     cleat = dict(cleat, kp=job["tuning"]["kp_factor"] * zn["zn_kp"] * scale,
                  kd=job["tuning"]["kd_factor"] * zn["zn_kd"] * scale)
     scene = Scene(kind="cleat")
-    demo = demonstration(scene, np.random.default_rng(job["seed"]), cleat["hand_offset"],
-                         cleat["loop_radius"], hz=robot.control_hz, speed=cleat["demo_speed"])
+    demo = demonstration(scene, cleat, np.random.default_rng(job["seed"]), hz=robot.control_hz)
     log = run_cleat(dlo, robot, scene, cleat, demo, job["seed"])
     info = dict(log.info)
     info.update({"kp": cleat["kp"], "kd": cleat["kd"], "tuning_wall_s": t_tune,
@@ -270,7 +274,7 @@ def write_run(path, meta: dict, robot: dict, res: dict) -> None:
               "physics_hz": robot["physics_hz"], "tuning_probes": json.dumps(res["probes"])}
     for k, v in info.items():
         if k not in ("wall_s", "tuning_wall_s", "rtf"):
-            record[k] = (json.dumps(v) if isinstance(v, list | dict) or v is None else
+            record[k] = (json.dumps(v) if isinstance(v, list | dict | bool) or v is None else
                          repr(v) if isinstance(v, float) else v)
     with open(path, "wb") as f:
         w = RawLogWriter(f, TOPICS)

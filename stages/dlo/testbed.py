@@ -87,13 +87,15 @@ class Scene:
     post_base: tuple[float, float, float] = (0.832, 0.0, 0.35)   # centre of the post's root
     anchor_from_base: float = 0.012           # the tether point, on the post's underside
     # boat cleat (4.5.2), on a vertical board facing the robot: its two horns are modelled as
-    # pegs normal to the board, one above the other, with knobs that keep the rope on them
+    # pegs normal to the board, one above the other, each with a flat head wider than the rope
+    # (a horn's overhang) that keeps the rope on it
     board_x: float = 0.80                     # the board's front face (world x)
-    cleat_centre: tuple[float, float] = (0.0, 0.40)   # (y, z) of the cleat's middle
-    cleat_horn_span: float = 0.20             # centre to centre, vertical
+    cleat_centre: tuple[float, float] = (0.0, 0.35)   # (y, z) of the cleat's middle
+    cleat_horn_span: float = 0.30             # centre to centre, vertical
     cleat_horn_radius: float = 0.012
-    cleat_horn_length: float = 0.08           # how far a horn stands off the board
-    cleat_knob_radius: float = 0.02
+    cleat_horn_length: float = 0.15           # how far a horn stands off the board
+    cleat_head_radius: float = 0.04
+    cleat_head_thickness: float = 0.01
 
 
 @dataclass
@@ -112,6 +114,7 @@ class RobotConfig:
     ft_residual_n: float = 0.01               # what the calibration leaves of it (std)
     dls_damping: float = 0.01
     k_orientation: float = 2.0
+    k_joint_limits: float = 0.0               # null-space joint-limit avoidance gain (1/s)
     v_max: float = 0.2
 
     @property
@@ -178,6 +181,7 @@ class DLOTestbed:
     seed: int = 0
     path: np.ndarray | None = None   # initial DLO centreline (k, 3) from the anchor on
     grasp_node: int | None = None    # node of the path held by the hand (default: the end)
+    stow_tail: bool = False          # the rope beyond the hand is coiled in it (no collisions)
 
     def __post_init__(self) -> None:
         import pybullet as p
@@ -206,6 +210,7 @@ class DLOTestbed:
         self.bias_estimate = self.bias[:3] + self.rng.normal(0.0, cfg.ft_residual_n, 3)
         self.t = 0.0
         self.attached = True
+        self.hold = None                 # the loosened hand's hold on the rope (phase 2)
 
     # -- construction -------------------------------------------------------------------------
     def _build_arm(self) -> None:
@@ -218,6 +223,7 @@ class DLOTestbed:
         os.remove(path)
         os.rmdir(folder)
         self.joints = list(range(7))
+        self.limits = np.array(WAM_LIMITS, dtype=float)
         self.hand_link = 8            # 7 = flange/tool_root, 8 = hand (after ft_sensor)
         self.ft_joint = 8
         for link in range(-1, p.getNumJoints(self.arm, **pc)):
@@ -232,14 +238,15 @@ class DLOTestbed:
         self.qd_des = np.zeros(7)
 
     def _ik(self, grasp_world: np.ndarray) -> list[float]:
-        """Joint angles with the grasp point at ``grasp_world`` and the hand pointing forward,
-        elbow bent (Newton iterations on our own kinematics from a bent-elbow seed)."""
+        """Joint angles with the grasp point at ``grasp_world`` and the hand pointing forward
+        (Newton iterations on our own kinematics from several seeds; of the postures that reach,
+        the one farthest from its joint limits)."""
         lo = np.array([a for a, _ in WAM_LIMITS]) + 0.05
         hi = np.array([b for _, b in WAM_LIMITS]) - 0.05
         best = None
         for seed in ([0.0, 0.6, 0.0, 1.8, 0.0, -0.8, 0.0], [0.0, 0.2, 0.0, 2.4, 0.0, -1.0, 0.0],
                      [0.0, -0.3, 0.0, 2.6, 0.0, -0.6, 0.0], [0.0, 0.6, 1.0, 1.8, -1.0, -0.8, 0.0],
-                     [0.0, 0.6, -1.0, 1.8, 1.0, -0.8, 0.0]):
+                     [0.0, 0.6, -1.0, 1.8, 1.0, -0.8, 0.0], [0.0, 1.0, 0.0, 1.2, 0.0, 0.5, 0.0]):
             q = np.array(seed)
             q[0] = math.atan2(grasp_world[1], grasp_world[0])
             for _ in range(600):
@@ -252,8 +259,11 @@ class DLOTestbed:
                 q = np.clip(q + dq, lo, hi)
             pos, rot, _ = kinematics(q, self.cfg.tool)
             e = np.linalg.norm(pos - grasp_world) + np.linalg.norm(rotvec_error(HAND_ROT, rot))
-            if best is None or e < best[0]:
-                best = (e, q)
+            # of the postures that reach, the one farthest from its joint limits
+            margin = float(np.min(np.minimum(q - lo, hi - q) / (hi - lo)))
+            key = (e > 1e-9, -margin if e <= 1e-9 else e)
+            if best is None or key < best[0]:
+                best = (key, q)
         q = best[1]
         pos, rot, _ = kinematics(q, self.cfg.tool)
         if np.linalg.norm(pos - grasp_world) > 1e-5:
@@ -284,15 +294,19 @@ class DLOTestbed:
             self.env.append(self._static_box((0.01, 0.1, 0.1), base + np.array([0.01, 0, 0])))
         elif s.kind == "cleat":
             y, zc = s.cleat_centre
-            self.env.append(self._static_box((0.01, 0.25, 0.35), (s.board_x + 0.01, y, zc)))
-            qx = p.getQuaternionFromEuler([0.0, math.pi / 2, 0.0])   # capsule axis along x
+            half = s.cleat_horn_span / 2 + 0.15
+            self.env.append(self._static_box((0.01, 0.3, half), (s.board_x + 0.01, y, zc)))
+            qx = p.getQuaternionFromEuler([0.0, math.pi / 2, 0.0])   # cylinder axis along x
             for z in (zc - s.cleat_horn_span / 2, zc + s.cleat_horn_span / 2):
-                self.env.append(self._static_capsule(
-                    s.cleat_horn_radius, s.cleat_horn_length,
-                    (s.board_x - s.cleat_horn_length / 2, y, z), qx))
-                knob = p.createCollisionShape(p.GEOM_SPHERE, radius=s.cleat_knob_radius, **pc)
-                self.env.append(p.createMultiBody(0.0, knob, -1, [
-                    s.board_x - s.cleat_horn_length, y, z], **pc))
+                horn = p.createCollisionShape(p.GEOM_CYLINDER, radius=s.cleat_horn_radius,
+                                              height=s.cleat_horn_length, **pc)
+                self.env.append(p.createMultiBody(0.0, horn, -1, [
+                    s.board_x - s.cleat_horn_length / 2, y, z], qx, **pc))
+                head = p.createCollisionShape(p.GEOM_CYLINDER, radius=s.cleat_head_radius,
+                                              height=s.cleat_head_thickness, **pc)
+                self.env.append(p.createMultiBody(0.0, head, -1, [
+                    s.board_x - s.cleat_horn_length - s.cleat_head_thickness / 2, y, z], qx,
+                    **pc))
         else:
             raise ValueError(f"scene kind {s.kind!r}: expected 'post' or 'cleat'")
         for b in self.env:
@@ -333,6 +347,11 @@ class DLOTestbed:
                              spinningFriction=0.0, linearDamping=0.05, angularDamping=0.05,
                              restitution=0.0, **pc)
             self.beads.append(body)
+        if self.stow_tail and self.grasp_node is not None and grasp_arc is not None:
+            # the hand holds the excess as a coil: it weighs on the hand but cannot catch on
+            # anything (pay_out lays it out when the hand lets rope through)
+            for b in self.beads[min(n, int(grasp_arc / (2 * h)) + 2):]:
+                p.setCollisionFilterGroupMask(b, -1, 0, 0, **pc)
         big = 1e4
         for i in range(n - 1):
             c = p.createConstraint(self.beads[i], -1, self.beads[i + 1], -1, p.JOINT_POINT2POINT,
@@ -402,7 +421,8 @@ class DLOTestbed:
         pos, rot, jac = kinematics(self.q_des, cfg.tool)
         v_world = self.task_rot @ np.asarray(v_task, float)
         qdot, inv_cond = dls_joint_velocity(jac, v_world, rotvec_error(HAND_ROT, rot),
-                                            cfg.k_orientation, cfg.dls_damping)
+                                            cfg.k_orientation, cfg.dls_damping, self.q_des,
+                                            self.limits, cfg.k_joint_limits)
         if hold:
             qdot = np.zeros(7)
         self.q_des = self.q_des + qdot * self.dt
@@ -450,15 +470,60 @@ class DLOTestbed:
         return pos
 
     # -- regrasp (the cleat task's phase 2) ---------------------------------------------------
-    def release(self) -> None:
+    def release(self, keep_hold: bool = False) -> None:
+        """Open the hand. ``keep_hold``: loosen it instead (4.5.2's phase 2): the fingers still
+        carry the rope where the hand held it (a world-fixed hold at that segment) while the
+        hand slides along the tail; ``regrip`` closes the hand and lets the hold go."""
+        p, pc = self.p, self.pc
+        if keep_hold and self.grip is not None:
+            pos = p.getBasePositionAndOrientation(self.beads[self.grip_bead], **pc)[0]
+            col = p.createCollisionShape(p.GEOM_SPHERE, radius=0.001, **pc)
+            self.hold_body = p.createMultiBody(0.0, col, -1, list(pos), **pc)
+            p.setCollisionFilterGroupMask(self.hold_body, -1, 0, 0, **pc)
+            self.hold = p.createConstraint(self.hold_body, -1, self.beads[self.grip_bead], -1,
+                                           p.JOINT_POINT2POINT, [0, 0, 0], [0, 0, 0], [0, 0, 0],
+                                           **pc)
+            p.changeConstraint(self.hold, maxForce=1e4, **pc)
         if self.grip is not None:
-            self.p.removeConstraint(self.grip, **self.pc)
+            p.removeConstraint(self.grip, **pc)
             self.grip = None
         self.attached = False
 
     def bead_positions(self) -> np.ndarray:
         return np.array([self.p.getBasePositionAndOrientation(b, **self.pc)[0]
                          for b in self.beads])
+
+    def centreline(self) -> np.ndarray:
+        """The DLO's centreline (world frame, m): the anchored end, the segment joints, the far
+        end; what a camera tracking the DLO would give."""
+        p, pc, h = self.p, self.pc, self.half_segment
+        pts = []
+        for i, b in enumerate(self.beads):
+            pos, orn = p.getBasePositionAndOrientation(b, **pc)
+            r = p.getMatrixFromQuaternion(orn)
+            ax = np.array([r[2], r[5], r[8]]) * h
+            if i == 0:
+                pts.append(np.asarray(pos) - ax)
+            pts.append(np.asarray(pos) + ax)
+        return np.array(pts)
+
+    def pay_out(self, to_bead: int, direction: np.ndarray) -> None:
+        """Let rope out of the coil in the hand (phase 2 with a stowed tail): the segments from
+        the held one up to ``to_bead`` are laid straight along ``direction`` from where the rope
+        is held, at rest, and collide again; the rest of the tail stays coiled beyond them."""
+        p, pc, h = self.p, self.pc, self.half_segment
+        d = np.asarray(direction, float) / np.linalg.norm(direction)
+        start = self.grip_bead + 1
+        pos, orn = p.getBasePositionAndOrientation(self.beads[self.grip_bead], **pc)
+        r = p.getMatrixFromQuaternion(orn)
+        joint = np.array(pos) + np.array([r[2], r[5], r[8]]) * h   # toward the tail
+        quat = _quat_z_to(d)
+        for k, b in enumerate(self.beads[start:], start=1):
+            p.resetBasePositionAndOrientation(b, (joint + d * (2 * k - 1) * h).tolist(), quat,
+                                              **pc)
+            p.resetBaseVelocity(b, [0, 0, 0], [0, 0, 0], **pc)
+            if start + k - 1 <= to_bead:
+                p.setCollisionFilterGroupMask(b, -1, 1, 2, **pc)
 
     def regrip(self, bead: int) -> None:
         """Grip the DLO again at segment ``bead``, where it is now relative to the hand: the new
@@ -476,6 +541,10 @@ class DLOTestbed:
                                        p.JOINT_POINT2POINT, [0, 0, 0], local, [0, 0, 0], **pc)
         p.changeConstraint(self.grip, maxForce=1e4, **pc)
         self.attached = True
+        if self.hold is not None:
+            p.removeConstraint(self.hold, **pc)
+            p.removeBody(self.hold_body, **pc)
+            self.hold = None
 
     def close(self) -> None:
         self.p.disconnect(**self.pc)

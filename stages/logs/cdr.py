@@ -116,3 +116,13 @@ def pose_stamped(stamp_ns: int, frame_id: str, position: Sequence[float],
     w.header(stamp_ns, frame_id)
     w.pack("7d", 8, *position, *orientation)
     return w.bytes()
+
+
+def pose_array(stamp_ns: int, frame_id: str, positions: Sequence[Sequence[float]]) -> bytes:
+    """geometry_msgs/msg/PoseArray of points (identity orientations)."""
+    w = CdrWriter()
+    w.header(stamp_ns, frame_id)
+    w.pack("I", 4, len(positions))
+    for p in positions:
+        w.pack("7d", 8, float(p[0]), float(p[1]), float(p[2]), 0.0, 0.0, 0.0, 1.0)
+    return w.bytes()

@@ -105,4 +105,7 @@ SCHEMAS: dict[str, str] = {
     "geometry_msgs/msg/PoseStamped": _with_deps(
         "std_msgs/Header header\nPose pose", *_HDR_DEPS, ("geometry_msgs/Pose", POSE),
         ("geometry_msgs/Point", POINT), ("geometry_msgs/Quaternion", QUATERNION)),
+    "geometry_msgs/msg/PoseArray": _with_deps(
+        "std_msgs/Header header\nPose[] poses", *_HDR_DEPS, ("geometry_msgs/Pose", POSE),
+        ("geometry_msgs/Point", POINT), ("geometry_msgs/Quaternion", QUATERNION)),
 }

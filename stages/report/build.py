@@ -432,10 +432,12 @@ def _chapter4(ctx, rep: Report, pub: dict, out: Path) -> None:
             ours = "not run: FVT never active in this phase"
         tc.add(ph, ours, f"{pm[0]:.2f} +- {pm[1]:.2f}",
                f"FVT active {cleat.get(ph + '_active_s', 0.0):.1f} s")
-    hw = cleat.get("horn_wrap_deg", [])
-    tc.add("rope around the horns (bottom, top)", " / ".join(f"{x:.0f} deg" for x in hw) or "-",
-           "a completed figure-eight", "0 deg: the simulated rope did not catch the horns"
-           if hw and max(hw) == 0 else "")
+    hw = cleat.get("horn_wrap_after_deg", {}).get("phase4", cleat.get("horn_wrap_deg", []))
+    eight = cleat.get("figure_eight", False)
+    tc.add("rope around the horns (bottom, top; + counterclockwise seen from the robot)",
+           " / ".join(f"{x:+.0f} deg" for x in hw) or "-", "a completed figure-eight",
+           "a figure-eight" if eight else "not a figure-eight (it needs both horns wrapped "
+           ">= 90 deg in opposite senses; docs/dlo.md says why the simulated one fails)")
     rep.numbers["cleat"] = {"ours": cleat, "published": pub["cleat"]}
     body.append(("table", tc))
     ts = Table("stability", "Absolute stability (circle criterion, eq. 4.10-4.11; "
@@ -502,6 +504,14 @@ def _chapter4(ctx, rep: Report, pub: dict, out: Path) -> None:
                          out / "figures" / "fig4_12_cleat.png")
     body.append(("figure", "fig4_12_cleat.png", "Figure 4.12: force magnitude through the cleat "
                  "task's phases (red dotted: phase boundaries and FVT stage 1's start)."))
+    shapes = {k.split("/")[-1]: fig[k] for k in fig.files if k.startswith("cleat/shape/")}
+    if shapes:
+        figures.cleat_shapes(shapes, fig["cleat/horns_yz"], cleat.get("horn_wrap_after_deg", {}),
+                             out / "figures" / "cleat_rope.png")
+        body.append(("figure", "cleat_rope.png", "The simulated rope at the end of each cleat "
+                     "phase, seen from the robot (grey: the horns; o: the anchored end, x: the "
+                     "free end of the tail beyond the hand): the simulator's ground truth, logged "
+                     "on /sim/dlo/shape."))
 
 
 # -- the simulator's own checks ------------------------------------------------------------------

@@ -232,6 +232,30 @@ def cleat_phases(t: np.ndarray, f: np.ndarray, bounds: list[float], f_star: floa
     return _save(fig, path)
 
 
+def cleat_shapes(shapes: dict[str, np.ndarray], horns_yz: np.ndarray, wraps: dict,
+                 path: Path) -> Path:
+    """The rope's centreline at the end of each cleat phase, seen from the robot (world +y to
+    the left), the horns as circles."""
+    plt = _plt()
+    names = sorted(shapes)
+    fig, axes = plt.subplots(1, len(names), figsize=(2.4 * len(names), 3.0), squeeze=False)
+    for ax, name in zip(axes[0], names, strict=True):
+        pts = shapes[name]
+        for y, z in horns_yz:
+            ax.add_patch(plt.Circle((-y, z), 0.012, color="0.5"))
+        ax.plot(-pts[:, 1], pts[:, 2], "b-", lw=1.2)
+        ax.plot(-pts[0, 1], pts[0, 2], "ko", ms=3)
+        ax.plot(-pts[-1, 1], pts[-1, 2], "rx", ms=5)
+        w = wraps.get(name, [])
+        ax.set_title(name + ("\n" + " / ".join(f"{x:+.0f}" for x in w) + " deg" if w else ""),
+                     fontsize=8)
+        ax.set_aspect("equal")
+        ax.set_xlabel("-y (m)", fontsize=7)
+        ax.tick_params(labelsize=6)
+    axes[0][0].set_ylabel("z (m)", fontsize=7)
+    return _save(fig, path)
+
+
 def histogram_pair(a: np.ndarray, b: np.ndarray, labels: tuple[str, str], xlabel: str,
                    path: Path, bins: int = 36) -> Path:
     plt = _plt()

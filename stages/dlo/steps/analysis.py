@@ -126,7 +126,7 @@ def analysis(ctx) -> None:
 
     import numpy as np
 
-    from stages.dlo.analysis import offset_angle_deg
+    from stages.dlo.analysis import horn_wraps, is_figure_eight, offset_angle_deg
     from stages.dlo.logs import read_run
 
     a = ctx.params.table("dlo.analysis")
@@ -172,6 +172,22 @@ def analysis(ctx) -> None:
     series["cleat/force_mag"] = np.linalg.norm(crun["force"], axis=1)[::step]
     series["cleat/phase"] = crun["phase"][::step].astype(np.float64)
     series["cleat/active"] = crun["active"][::step].astype(np.float64)
+    # where the rope lies at the end of each phase (simulated runs log its centreline)
+    horns = {k: json_list(crun["meta"].get(k, "[]")) for k in ("horns_yz", "horn_x_range")}
+    horns["horn_reach_m"] = float(crun["meta"].get("horn_reach_m", "nan"))
+    ends = {e[1]: e[0] for e in crun["events"] if e[2] == "end"}
+    shapes = crun["shapes"]
+    if shapes and len(horns["horns_yz"]) == 2:
+        series["cleat/horns_yz"] = np.asarray(horns["horns_yz"], np.float64)
+        cleat["horn_wrap_after_deg"] = {}
+        for ph in crun["phases"]:
+            if ph not in ends:
+                continue
+            t_end, pts = min(shapes, key=lambda s: abs(s[0] - ends[ph]))
+            series[f"cleat/shape/{ph}"] = np.asarray(pts, np.float64)
+            cleat["horn_wrap_after_deg"][ph] = horn_wraps(pts, horns)
+        last = cleat["horn_wrap_after_deg"].get(crun["phases"][-1], [])
+        cleat["figure_eight"] = is_figure_eight(last)
     (ctx.out / "cleat.json").write_text(json.dumps(cleat, indent=2, sort_keys=True) + "\n")
     (ctx.out / "table41.json").write_text(json.dumps(table, indent=2, sort_keys=True) + "\n")
     with open(ctx.out / "figures.npz", "wb") as fh:
