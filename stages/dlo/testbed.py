@@ -277,11 +277,6 @@ class DLOTestbed:
         body = p.createMultiBody(0.0, col, -1, list(pos), list(quat), **pc)
         return body
 
-    def _static_capsule(self, radius, length, pos, quat) -> int:
-        p, pc = self.p, self.pc
-        col = p.createCollisionShape(p.GEOM_CAPSULE, radius=radius, height=length, **pc)
-        return p.createMultiBody(0.0, col, -1, list(pos), list(quat), **pc)
-
     def _build_environment(self) -> None:
         p, pc, s = self.p, self.pc, self.scene
         self.env: list[int] = []
