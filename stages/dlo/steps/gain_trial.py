@@ -3,7 +3,8 @@
 Not a recording: nothing goes to data_raw/. It exists for gain sweeps (sweeps/fvt-gains-cleat.toml,
 the automated tuning the dissertation leaves for future work, 5.2.3): `mfm sweep` varies
 ``dlo.gain_trial.kp``, ``kd`` and ``gamma_1`` and minimises the RMS force error while FVT is
-active. Output: result.json (the phase-wise errors) and the same as metrics.
+active, among the variants whose rope ends in a figure-eight (``eight_force_error_rms_n``).
+Output: result.json (the phase-wise errors, the horn wraps) and the same as metrics.
 """
 
 from __future__ import annotations
@@ -47,5 +48,8 @@ def gain_trial(ctx) -> None:
             errs.append(e)
     allerr = np.concatenate(errs) if errs else np.array([math.inf])
     out["force_error_rms_n"] = float(np.sqrt(np.mean(allerr ** 2)))
+    # the sweeps' objective: a variant whose rope does not end in a figure-eight has none (the
+    # sweep then lists it as failed, with this metric's value), however small its force error
+    out["eight_force_error_rms_n"] = out["force_error_rms_n"] if out["figure_eight"] else None
     (ctx.out / "result.json").write_text(json.dumps(out, indent=2, sort_keys=True) + "\n")
     ctx.metrics(out)
