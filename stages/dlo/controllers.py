@@ -192,9 +192,10 @@ def dls_joint_velocity(jacobian: np.ndarray, v_linear: np.ndarray, orientation_e
     With ``q``, ``limits`` (n x 2) and ``k_limits`` > 0 a redundant arm also moves, in the
     Jacobian's null space, down the gradient of Liegeois' joint-limit criterion
     H = sum(((q - q_mid) / (q_max - q_min))^2) / 2, at ``k_limits`` times it: the self-motion a
-    7-DOF arm has with the hand's pose fixed keeps its joints off their limits (without it the
-    wrist can ride on them, and every limit impulse reaches the wrist sensor) and leaves the
-    hand's twist unchanged."""
+    7-DOF arm has with the hand's pose fixed steers its joints away from their limits (one
+    redundant degree of freedom cannot always free all of them; docs/dlo.md) and leaves the
+    hand's twist unchanged. A joint riding on its limit sends every limit impulse to the wrist
+    sensor."""
     twist = np.concatenate([np.asarray(v_linear, float), k_orientation * np.asarray(
         orientation_error, float)])
     j = np.asarray(jacobian, float)
