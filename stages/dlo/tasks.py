@@ -363,9 +363,11 @@ def run_cleat(dlo: DLO, robot: RobotConfig, scene: Scene, cleat: dict, demo: dic
     """The four phases of 4.5.2 with the FVT controller and the rope.
 
     Phase 1: the feedforward velocity of the demonstration (Algorithm 1, gamma_1) until the
-    tension first exceeds ``activate_n``, then FVT stage 1. Phase 2: release, slide the hand down
-    the rope's tail by ``slide_m`` and regrip. Phase 3: the second wrap, feedforward only
-    (gamma_3). Phase 4: FVT stage 2 (gamma_4) tightens the rope."""
+    tension first exceeds ``activate_n``, then FVT stage 1. Phase 2: loosen the grip (the rope
+    stays held where the hand held it), pay ``slide_m`` out of the coiled tail, slide the hand
+    down to it and regrip. Phase 3: the second wrap, feedforward only (gamma_3). Phase 4: FVT
+    stage 2 (gamma_4) tightens the rope. The rope's centreline is logged (``RunLog.shapes``)
+    and its wraps round the horns measured at the end (``horn_wraps``)."""
     lay = cleat_layout(scene, cleat)
     anchor, start = lay["anchor"], lay["start"]
     free = float(np.linalg.norm(start - anchor))
@@ -435,9 +437,9 @@ def run_cleat(dlo: DLO, robot: RobotConfig, scene: Scene, cleat: dict, demo: dic
                 tb.regrip(target)
                 log.info["regrip_segment"] = target
             else:
-                # the motion controller eases into each reference over ramp_s: a 16 cm/s
-                # step in one 2 ms period would accelerate the 1.2 kg hand at 80 m/s^2, and
-                # the wrist sensor would read that inertia as tension
+                # the motion controller eases into and out of each reference over ramp_s: a
+                # 16 cm/s step in one 2 ms period would accelerate the 1.2 kg hand at 80 m/s^2,
+                # and the wrist sensor would read that inertia as tension
                 n_ref = len(refs[name])
                 ramp = np.minimum(1.0, np.minimum(np.arange(1, n_ref + 1),
                                                   np.arange(n_ref, 0, -1)) * dt /
