@@ -50,20 +50,22 @@ def read_run(path: Path) -> dict:
     if "controller" not in run:
         raise LogError(path, "no 'run' metadata record with the controller name")
     t0 = int(data["stamp"][0])
+
+    def since_t0(msg) -> float:
+        st = msg.header.stamp
+        return (st.sec * 1_000_000_000 + st.nanosec - t0) / 1e9
+
     events = []
     if PHASE in scan.topics:
         p = scan.topics[PHASE]
-        for msg in decode_generic(p.schema, scan.schemas[p.schema], p.payloads):
-            st = msg.header.stamp
-            events.append(((st.sec * 1_000_000_000 + st.nanosec - t0) / 1e9, msg.phase,
-                           msg.event))
+        events = [(since_t0(m), m.phase, m.event)
+                  for m in decode_generic(p.schema, scan.schemas[p.schema], p.payloads)]
     shapes = []
     if SHAPE in scan.topics:      # simulated runs only: the DLO's centreline (world frame)
         sh = scan.topics[SHAPE]
-        for msg in decode_generic(sh.schema, scan.schemas[sh.schema], sh.payloads):
-            st = msg.header.stamp
-            shapes.append(((st.sec * 1_000_000_000 + st.nanosec - t0) / 1e9, np.array(
-                [[q.position.x, q.position.y, q.position.z] for q in msg.poses])))
+        shapes = [(since_t0(m), np.array([[q.position.x, q.position.y, q.position.z]
+                                          for q in m.poses]))
+                  for m in decode_generic(sh.schema, scan.schemas[sh.schema], sh.payloads)]
     data["shapes"] = shapes
     data["t"] = (data["stamp"] - t0) / 1e9
     data["phases"] = json.loads(run.get("phases", '["run"]'))

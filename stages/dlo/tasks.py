@@ -422,8 +422,7 @@ def run_cleat(dlo: DLO, robot: RobotConfig, scene: Scene, cleat: dict, demo: dic
                 tb.release(keep_hold=True)
                 target = min(len(tb.beads) - 1, tb.grip_bead + int(round(
                     cleat["slide_m"] / (2 * tb.half_segment))))
-                if tb.stow_tail:
-                    tb.pay_out(target, np.array([0.0, 0.0, -1.0]))
+                tb.pay_out(target, np.array([0.0, 0.0, -1.0]))
                 for k in range(int(cleat["slide_timeout_s"] / dt)):
                     d = tb.bead_positions()[target] - tb.grasp_world()
                     dist = float(np.linalg.norm(d))

@@ -342,11 +342,6 @@ class DLOTestbed:
                              spinningFriction=0.0, linearDamping=0.05, angularDamping=0.05,
                              restitution=0.0, **pc)
             self.beads.append(body)
-        if self.stow_tail and self.grasp_node is not None and grasp_arc is not None:
-            # the hand holds the excess as a coil: it weighs on the hand but cannot catch on
-            # anything (pay_out lays it out when the hand lets rope through)
-            for b in self.beads[min(n, int(grasp_arc / (2 * h)) + 2):]:
-                p.setCollisionFilterGroupMask(b, -1, 0, 0, **pc)
         big = 1e4
         for i in range(n - 1):
             c = p.createConstraint(self.beads[i], -1, self.beads[i + 1], -1, p.JOINT_POINT2POINT,
@@ -376,6 +371,11 @@ class DLOTestbed:
                                            -1, p.JOINT_POINT2POINT, [0, 0, 0],
                                            [0, 0, self.cfg.hand_length], local, **pc)
             p.changeConstraint(self.grip, maxForce=big, **pc)
+        if self.stow_tail and grasp_arc is not None:
+            # the hand holds the excess as a coil: it weighs on the hand but cannot catch on
+            # anything (pay_out lays it out when the hand lets rope through)
+            for b in self.beads[self.grip_bead + 2:]:
+                p.setCollisionFilterGroupMask(b, -1, 0, 0, **pc)
 
     # -- running ------------------------------------------------------------------------------
     def _spring(self) -> None:

@@ -432,12 +432,11 @@ def _chapter4(ctx, rep: Report, pub: dict, out: Path) -> None:
             ours = "not run: FVT never active in this phase"
         tc.add(ph, ours, f"{pm[0]:.2f} +- {pm[1]:.2f}",
                f"FVT active {cleat.get(ph + '_active_s', 0.0):.1f} s")
-    hw = cleat.get("horn_wrap_after_deg", {}).get("phase4", cleat.get("horn_wrap_deg", []))
     if "figure_eight" not in cleat:
         ours, reading = "not measured", ("the log has no DLO shape (simulated runs log "
                                          "/sim/dlo/shape; a real robot would need a camera)")
     else:
-        ours = " / ".join(f"{x:+.0f} deg" for x in hw)
+        ours = " / ".join(f"{x:+.0f} deg" for x in cleat["horn_wrap_deg"])
         reading = ("a figure-eight" if cleat["figure_eight"] else "not a figure-eight (that "
                    "needs both horns wrapped >= 90 deg in opposite senses; docs/dlo.md)")
     tc.add("rope around the horns (bottom, top; + counterclockwise seen from the robot)", ours,

@@ -183,11 +183,12 @@ def analysis(ctx) -> None:
         for ph in crun["phases"]:
             if ph not in ends:
                 continue
-            t_end, pts = min(shapes, key=lambda s: abs(s[0] - ends[ph]))
+            _, pts = min(shapes, key=lambda s: abs(s[0] - ends[ph]))
             series[f"cleat/shape/{ph}"] = np.asarray(pts, np.float64)
             cleat["horn_wrap_after_deg"][ph] = horn_wraps(pts, horns)
-        last = cleat["horn_wrap_after_deg"].get(crun["phases"][-1], [])
-        cleat["figure_eight"] = is_figure_eight(last)
+        # the outcome, from the log (the run's metadata says the same, as recorded)
+        cleat["horn_wrap_deg"] = cleat["horn_wrap_after_deg"].get(crun["phases"][-1], [])
+        cleat["figure_eight"] = is_figure_eight(cleat["horn_wrap_deg"])
     (ctx.out / "cleat.json").write_text(json.dumps(cleat, indent=2, sort_keys=True) + "\n")
     (ctx.out / "table41.json").write_text(json.dumps(table, indent=2, sort_keys=True) + "\n")
     with open(ctx.out / "figures.npz", "wb") as fh:
