@@ -1,7 +1,8 @@
 """The ``mfm`` command line (also ``python -m pipeline``).
 
 Exit status: 0 success; 1 a stage failed, something is stale (``status``) or differs
-(``verify``); 2 a usage or workspace error (printed without a traceback).
+(``verify``); 2 a usage or workspace error (printed without a traceback); 128 + N stopped by
+signal N (130 Ctrl-C, 143 SIGTERM).
 """
 
 from __future__ import annotations
@@ -41,11 +42,15 @@ def _parser() -> argparse.ArgumentParser:
                    help="where ctx.map fans out: process (default) or dask://HOST:PORT")
     r.add_argument("--workers", type=int, default=None,
                    help="processes for ctx.map (default: CPU count)")
+    r.add_argument("--checksum", action="store_true",
+                   help="rehash every file instead of trusting unchanged (inode, mtime, size)")
 
     s = sub.add_parser("status", help="what is stale and why (exit 1 when anything is)")
     s.add_argument("targets", nargs="*")
     _common(s)
     s.add_argument("-q", "--quiet", action="store_true", help="print nothing, only the exit code")
+    s.add_argument("--checksum", action="store_true",
+                   help="rehash every file instead of trusting unchanged (inode, mtime, size)")
 
     d = sub.add_parser("dag", help="the stage graph")
     d.add_argument("targets", nargs="*")
@@ -92,7 +97,8 @@ def _fmt_s(x: float | None) -> str:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    eng = _engine(args, lock_defaults=False, executor=args.executor, workers=args.workers)
+    eng = _engine(args, lock_defaults=False, executor=args.executor, workers=args.workers,
+                  checksum=args.checksum)
     extra = f", --set {' '.join(args.overrides)}" if args.overrides else ""
     print(f"profile {eng.params.profile}{extra}", file=sys.stderr)
     rep = eng.run(args.targets, jobs=max(1, args.jobs), force=args.force,
@@ -119,7 +125,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 def cmd_status(args: argparse.Namespace) -> int:
     from .runner import BLOCKED, FROZEN, UP_TO_DATE
 
-    eng = _engine(args, lock_defaults=True)
+    eng = _engine(args, lock_defaults=True, checksum=args.checksum)
     decisions = eng.status(args.targets)
     stale = [d for d in decisions if d.state not in (UP_TO_DATE, FROZEN)]
     if not args.quiet:
@@ -316,9 +322,18 @@ def main(argv: list[str] | None = None) -> int:
     except MFMError as e:
         print(f"mfm: {e}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print("mfm: interrupted", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as e:
+        signum = getattr(e, "signum", 2)
+        print(f"mfm: stopped by signal {signum}; nothing of the stages that were running was "
+              f"kept", file=sys.stderr)
+        return 128 + signum
+    except OSError as e:
+        import errno
+
+        if e.errno not in (errno.EROFS, errno.EACCES, errno.EPERM, errno.ENOSPC):
+            raise
+        print(f"mfm: {e.filename or ''}: {e.strerror}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

@@ -83,9 +83,15 @@ def _call_by_name(root: str, module: str, qualname: str, item: Any) -> Any:
     return obj(item)
 
 
-def _worker_init(threads: int) -> None:
-    for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
-        os.environ[var] = str(threads)
+_LIMITER: list[Any] = []
+
+
+def _worker_init(threads: int, parent_pid: int | None = None) -> None:
+    """A ``ctx.map`` pool worker: dies with the stage process, runs ``threads`` threads."""
+    from .child import die_with_parent, limit_threads
+
+    die_with_parent(parent_pid)
+    _LIMITER.append(limit_threads(threads))
 
 
 class Context:
@@ -186,7 +192,7 @@ class Context:
                     max_workers=self.workers,
                     mp_context=multiprocessing.get_context("spawn"),
                     initializer=_worker_init,
-                    initargs=(self.threads,),
+                    initargs=(self.threads, os.getpid()),
                 )
         return self._executor
 

@@ -7,8 +7,13 @@ started (git's "racily clean" rule), so a write during or right after hashing is
 
 Code hashes cover the module that defines a stage and every module under the workspace root it
 imports (at any depth, including imports inside functions), found by parsing, not importing. A
-module is hashed by its AST, so editing comments or formatting does not rerun a stage; the engine
-package itself is excluded: it decides when things run, not what they compute.
+module is hashed by its AST, so editing comments or formatting does not rerun a stage. Of the
+engine package only the files that shape what a stage computes are part of its code
+(``ENGINE_OUTPUT_FILES``: the seeds, the torch and thread set-up, the stage process that writes
+metrics.json); the rest decides when things run, not what they compute.
+
+The stat cache can be bypassed (``StatCache(..., trust=False)``, ``mfm status --checksum``):
+every file is then read and hashed again, for edits that kept a file's size and mtime.
 """
 
 from __future__ import annotations
@@ -23,10 +28,14 @@ from functools import lru_cache
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from .errors import MFMError
+
 if TYPE_CHECKING:
     import ast
 
 ENGINE_DIR = Path(__file__).resolve().parent
+#: Engine modules whose code shapes stage outputs: part of every stage's key.
+ENGINE_OUTPUT_FILES = ("child.py", "context.py")
 
 
 def sha256_file(path: str | os.PathLike[str]) -> str:
@@ -47,11 +56,14 @@ class StatCache:
 
     VERSION = 1
 
-    def __init__(self, path: Path | None):
+    def __init__(self, path: Path | None, trust: bool = True):
         self.path = path
+        self.trust = trust  # False: rehash every file once (a full checksum pass)
         self.entries: dict[str, list[Any]] = {}
         self.dirty = False
         self.reads = 0  # files whose content was read (for tests and benchmarks)
+        self.warned = False
+        self._fresh: set[str] = set()  # hashed in this process (trusted even when trust=False)
         if path is not None:
             try:
                 doc = json.loads(path.read_text())
@@ -61,15 +73,28 @@ class StatCache:
                 self.entries = {}
 
     def save(self) -> None:
+        """Write the cache; a folder that cannot be written (read-only artifacts/) only costs
+        the next run the rehashing, so it is a warning, not an error."""
         if not self.dirty or self.path is None:
             return
-        self.path.parent.mkdir(parents=True, exist_ok=True)
         tmp = self.path.with_name(f"{self.path.name}.{os.getpid()}.tmp")
-        tmp.write_text(json.dumps({"version": self.VERSION, "entries": self.entries}))
-        os.replace(tmp, self.path)
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            tmp.write_text(json.dumps({"version": self.VERSION, "entries": self.entries}))
+            os.replace(tmp, self.path)
+        except OSError as e:
+            if not self.warned:
+                import sys
+
+                print(f"mfm: warning: cannot save the hash cache {self.path} ({e.strerror}); "
+                      f"the next command hashes the files again", file=sys.stderr)
+                self.warned = True
+            return
         self.dirty = False
 
     def _lookup(self, key: str, st: os.stat_result) -> str | None:
+        if not self.trust and key not in self._fresh:
+            return None
         e = self.entries.get(key)
         if e and e[0] == st.st_ino and e[1] == st.st_mtime_ns and e[2] == st.st_size:
             if st.st_mtime_ns < e[3]:
@@ -78,6 +103,7 @@ class StatCache:
 
     def _store(self, key: str, st: os.stat_result, started_ns: int, digest: str) -> None:
         self.entries[key] = [st.st_ino, st.st_mtime_ns, st.st_size, started_ns, digest]
+        self._fresh.add(key)
         self.dirty = True
 
     def file(self, path: str | os.PathLike[str]) -> tuple[str, int]:
@@ -139,14 +165,27 @@ def scan(folder: str | os.PathLike[str]) -> dict[str, os.stat_result]:
     """
     out: dict[str, os.stat_result] = {}
     stack = [("", os.fspath(folder))]
+    seen = {os.path.realpath(folder)}
     while stack:
         prefix, path = stack.pop()
         with os.scandir(path) as it:
             for e in it:
                 if e.is_dir(follow_symlinks=False):
                     stack.append((f"{prefix}{e.name}/", e.path))
-                else:
+                    continue
+                if e.is_symlink() and e.is_dir():  # a linked folder: its files, once
+                    real = os.path.realpath(e.path)
+                    if real not in seen:
+                        seen.add(real)
+                        stack.append((f"{prefix}{e.name}/", e.path))
+                    continue
+                try:
                     out[prefix + e.name] = e.stat()
+                except FileNotFoundError:
+                    raise MFMError(
+                        f"{e.path}: a symbolic link to {os.readlink(e.path)!r}, which does not "
+                        f"exist (expected a file: restore its target or remove the link)"
+                    ) from None
     return dict(sorted(out.items()))
 
 
@@ -277,8 +316,8 @@ class CodeHasher:
             return self._memo[key]
         st = os.stat(path)
         e = self.cache.entries.get(key)
-        if e and e[0] == st.st_ino and e[1] == st.st_mtime_ns and e[2] == st.st_size and (
-            st.st_mtime_ns < e[3]
+        if (self.cache.trust or key in self.cache._fresh) and e and e[0] == st.st_ino and (
+            e[1] == st.st_mtime_ns and e[2] == st.st_size and st.st_mtime_ns < e[3]
         ):
             info = (e[4], e[5])
         else:
@@ -295,6 +334,7 @@ class CodeHasher:
                 digest, imports = hashlib.sha256(source).hexdigest(), []
             info = (digest, imports)
             self.cache.entries[key] = [st.st_ino, st.st_mtime_ns, st.st_size, started, *info]
+            self.cache._fresh.add(key)
             self.cache.dirty = True
         self._memo[key] = info
         return info
@@ -303,6 +343,15 @@ class CodeHasher:
         """The real folder of a module's file (symlinks resolved): where its checkout is."""
         path = _module_file(self.root, modname)
         return (path.resolve().parent if path is not None else self.root.resolve())
+
+    def engine_files(self) -> dict[str, str]:
+        """{"pipeline/<file>": AST hash} of the engine files that shape stage outputs."""
+        out = {}
+        for name in ENGINE_OUTPUT_FILES:
+            path = ENGINE_DIR / name
+            digest, _imports = self._file_info(path, f"pipeline.{path.stem}")
+            out[f"pipeline/{name}"] = digest
+        return out
 
     def module_closure(self, modname: str) -> dict[str, str]:
         """{relative file path: AST hash} of a module and the local modules it imports."""

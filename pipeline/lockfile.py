@@ -16,13 +16,32 @@ SIMD_FLAGS = (
 
 
 def read_lock(path: Path) -> dict[str, Any]:
+    """The lock file's content; a damaged one is an MFMError that says what was expected."""
+    from .errors import MFMError
+
+    hint = ("move it away to start a new lock (the run-cache keeps every output, so a rerun "
+            "restores instead of recomputing)")
     try:
         doc = json.loads(path.read_text())
     except FileNotFoundError:
         return {"version": LOCK_VERSION, "stages": {}}
-    except ValueError as e:
-        raise ValueError(f"{path}: not valid JSON ({e}); delete it to rebuild from scratch") from e
+    except (ValueError, UnicodeDecodeError) as e:
+        raise MFMError(f"{path}: not valid JSON ({e}); {hint}") from None
+    except OSError as e:
+        raise MFMError(f"{path}: cannot be read ({e.strerror})") from None
+    if not isinstance(doc, dict):
+        raise MFMError(f"{path}: expected a JSON object with a \"stages\" table, found "
+                       f"{type(doc).__name__}; {hint}")
     doc.setdefault("stages", {})
+    stages = doc["stages"]
+    if not isinstance(stages, dict) or not all(
+            isinstance(e, dict) and isinstance(e.get("outputs", {}), dict)
+            for e in stages.values()):
+        raise MFMError(f"{path}: \"stages\" must map stage names to entries with an "
+                       f"\"outputs\" table; {hint}")
+    if doc.get("version", LOCK_VERSION) != LOCK_VERSION:
+        raise MFMError(f"{path}: lock version {doc.get('version')!r}, this mfm reads version "
+                       f"{LOCK_VERSION}; {hint}")
     return doc
 
 

@@ -7,8 +7,10 @@ declaration, renamed into artifacts/cache/<key>/ only on success, and artifacts/
 symlink to that cache entry. The lock file is rewritten atomically after each stage. A later run
 with the same key restores the cache entry instead of recomputing.
 
-Each stage that runs gets a forked child process: an exception, a crash or a SIGKILL there
-cannot corrupt the engine's state, and its peak memory is measured on its own.
+Each stage that runs gets a forked child process (pipeline/child.py): an exception, a crash or
+a SIGKILL there cannot corrupt the engine's state, and its peak memory is measured on its own.
+The children die with the engine, and SIGTERM or SIGINT to the engine stops the whole tree and
+keeps nothing of the stages that were running.
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from .child import METRICS_FILE, child_main, preload
 from .dag import Graph, build_graph
 from .errors import MFMError
 from .hashing import (
@@ -36,9 +39,8 @@ from .hashing import (
 from .lockfile import LOCK_VERSION, environment, read_lock, write_json_atomic
 from .params import Params, load_params
 from .registry import Stage, expand, load_declarations
-from .workspace import Layout, RunLock, make_writable_and_remove
+from .workspace import Layout, RunLock, make_writable_and_remove, stop_on_signals
 
-METRICS_FILE = "metrics.json"
 UP_TO_DATE, FROZEN, RESTORE, RUN, BLOCKED = "up to date", "frozen", "restore", "run", "blocked"
 
 
@@ -99,6 +101,7 @@ class Engine:
         executor: str | None = None,
         workers: int | None = None,
         echo: Any = None,
+        checksum: bool = False,
     ):
         self.layout = layout
         self.lock = read_lock(layout.lock)
@@ -111,7 +114,7 @@ class Engine:
         modules = [registry] if isinstance(registry, str) else list(registry)
         decls = load_declarations(layout.root, modules)
         self.graph: Graph = build_graph(expand(decls, self.params.values))
-        self.cache = StatCache(layout.stat_cache)
+        self.cache = StatCache(layout.stat_cache, trust=not checksum)
         self.code = CodeHasher(layout.root, self.cache)
         self.executor = executor
         self.workers = workers or os.cpu_count() or 1
@@ -152,7 +155,7 @@ class Engine:
             deps[CODE_VERSION] = code_version(self.code.module_dir(st.module))
         return {
             "stage": st.name,
-            "code": self.code.module_closure(st.module),
+            "code": {**self.code.module_closure(st.module), **self.code.engine_files()},
             "params": dict(sorted(params.items())),
             "inputs": {u: self.outputs_hash[u] for u in st.upstream},
             "deps": deps,
@@ -263,11 +266,18 @@ class Engine:
             now = manifest(self.layout.raw, files, self.cache)
             self.outputs_hash.setdefault(st.name, tree_hash(now))
             notes = []
-            if entry is None or entry.get("key") is None:
+            changes = raw_changes(entry, now)
+            if changes:
+                shown = ", ".join(changes[:3]) + (f" and {len(changes) - 3} more"
+                                                  if len(changes) > 3 else "")
+                notes.append(f"raw data differ from what this pipeline recorded ({shown}; "
+                             f"kept as given)")
+            elif _recorded(entry) is None:
                 notes.append("raw data not recorded by this pipeline (kept as given)")
-            elif entry["key"] != key:
+            elif _recorded(entry)["key"] != key:
                 notes.append("recorded with other code or params; frozen (--force to re-record)")
-            if entry is not None and entry.get("outputs_hash") != self.outputs_hash[st.name]:
+            if entry is not None and entry.get("outputs_hash") != self.outputs_hash[st.name] \
+                    and not changes:
                 notes.append("raw data differ from the lock (new logs?)")
             return Decision(st.name, FROZEN, notes, key, parts)
         self.input_dirs.setdefault(st.name, self.layout.cache / key)
@@ -400,7 +410,11 @@ class Engine:
             outputs = manifest(dest, files, self.cache)
             write_json_atomic(self.layout.cache / f"{d.key}.json", {"outputs": outputs, **meta})
             self._relink(st.name, d.key)
-        self.lock["stages"][st.name] = self._lock_entry(st, d, outputs, meta)
+        entry = self._lock_entry(st, d, outputs, meta)
+        if st.recording:  # what this pipeline wrote: recognised again if it is put back
+            entry["recorded"] = {"key": d.key, "outputs": outputs,
+                                 "outputs_hash": entry["outputs_hash"]}
+        self.lock["stages"][st.name] = entry
         self._write_lock()
         self.outputs_hash.setdefault(st.name, tree_hash(outputs))
         return Outcome(st.name, "ran", wall, meta["peak_memory_mb"], "; ".join(d.reasons))
@@ -424,12 +438,13 @@ class Engine:
             "key": d.key,
             "executor": self.executor,
             "workers": self.workers,
+            "engine_pid": os.getpid(),
         }
         import multiprocessing
 
         ctx = multiprocessing.get_context("fork")
         parent_conn, child_conn = ctx.Pipe(duplex=False)
-        proc = ctx.Process(target=_child_main, args=(child_conn, spec), name=f"mfm:{st.name}")
+        proc = ctx.Process(target=child_main, args=(child_conn, spec), name=f"mfm:{st.name}")
         proc.start()
         child_conn.close()
         return proc, parent_conn, tmp
@@ -459,7 +474,7 @@ class Engine:
             forced = set(names) if only is not None else graph.match_targets(targets or graph.order)
             named = set(targets or [])
             forced = {n for n in forced if not graph.stages[n].recording or n in named}
-        with RunLock(self.layout):
+        with RunLock(self.layout, echo=self.echo), stop_on_signals():
             if not dry_run and self.layout.tmp.exists():
                 make_writable_and_remove(self.layout.tmp)  # left by a killed run: never trusted
             return self._schedule(names, forced, jobs, keep_going, dry_run, t0)
@@ -472,13 +487,25 @@ class Engine:
         return f", ETA ~{sum(known):.0f} s from the last run's times"
 
     def _schedule(self, names, forced, jobs, keep_going, dry_run, t0) -> RunReport:
-        from multiprocessing.connection import wait as wait_for
+        preload()  # once here, not in every forked stage process
+        running: dict[Any, tuple[str, Any, Path, Decision, float, Any]] = {}
+        try:
+            return self._loop(names, forced, jobs, keep_going, dry_run, t0, running)
+        except KeyboardInterrupt:  # Ctrl-C, or SIGTERM/SIGHUP turned into Interrupted
+            for name, proc, tmp, *_ in running.values():
+                proc.kill()
+                proc.join()
+                if tmp.exists():
+                    make_writable_and_remove(tmp)
+                self.echo(f"interrupted: stopped {name}; nothing of it was kept")
+            self.cache.save()
+            raise
 
-        _preload_child_modules()  # once here, not in every forked stage process
+    def _loop(self, names, forced, jobs, keep_going, dry_run, t0, running) -> RunReport:
+        from multiprocessing.connection import wait as wait_for
 
         stages = self.graph.stages
         pending = list(names)
-        running: dict[Any, tuple[str, Any, Path, Decision, float, Any]] = {}
         outcomes: dict[str, Outcome] = {}
         failed: list[str] = []
         stop = False
@@ -536,17 +563,7 @@ class Engine:
                         outcomes[name] = Outcome(name, "skipped", detail="run stopped")
                     pending = []
                 continue
-            try:
-                ready = wait_for(list(running))
-            except KeyboardInterrupt:
-                for name, proc, tmp, *_ in running.values():
-                    proc.kill()
-                    proc.join()
-                    if tmp.exists():
-                        make_writable_and_remove(tmp)
-                    self.echo(f"interrupted: stopped {name}; nothing of it was kept")
-                self.cache.save()
-                raise
+            ready = wait_for(list(running))
             for sentinel in ready:
                 name, proc, tmp, d, started, conn = running.pop(sentinel)
                 proc.join()
@@ -585,7 +602,13 @@ class Engine:
         return RunReport([outcomes[n] for n in order], failed, time.perf_counter() - t0)
 
     def _record_frozen(self, st: Stage, d: Decision) -> None:
-        """Keep the lock's record of a frozen raw output in step with what is on disk."""
+        """Keep the lock's record of a frozen raw output in step with what is on disk.
+
+        The entry names what the pipeline itself recorded (``recorded``): while the files on
+        disk are those, the entry keeps the recording's key (so `mfm verify` re-records and
+        compares); when they differ (real logs, or a damaged or edited file), the key is None,
+        and it comes back as soon as the recorded files are put back.
+        """
         entry = self.lock["stages"].get(st.name)
         if entry is not None and entry.get("outputs_hash") == self.outputs_hash[st.name]:
             return
@@ -594,111 +617,39 @@ class Engine:
         meta = {"metrics": {}, "wall_time_s": None, "peak_memory_mb": None,
                 "env": None, "ran_at": None}
         new = self._lock_entry(st, d, outputs, meta)
-        if entry is None or entry.get("outputs_hash") != new["outputs_hash"]:
+        recorded = _recorded(entry)
+        if recorded is not None:
+            new["recorded"] = recorded
+        if recorded is None or recorded["outputs_hash"] != new["outputs_hash"]:
             new["key"] = None  # not (or no longer) what this pipeline recorded
+        elif entry is not None and entry.get("key") is None:
+            self.echo(f"  {st.name}: the raw data are again those this pipeline recorded")
         self.lock["stages"][st.name] = new
         self._write_lock()
 
 
-# -- the child process -----------------------------------------------------------------------
+def _recorded(entry: dict[str, Any] | None) -> dict[str, Any] | None:
+    """What the pipeline recorded for a recording stage's entry (older locks: the entry)."""
+    if entry is None:
+        return None
+    if "recorded" in entry:
+        return entry["recorded"]
+    if entry.get("key") is not None:
+        return {"key": entry["key"], "outputs": entry.get("outputs", {}),
+                "outputs_hash": entry.get("outputs_hash")}
+    return None
 
 
-class _Tee:
-    def __init__(self, *streams: Any):
-        self.streams = streams
-
-    def write(self, s: str) -> int:
-        for st in self.streams:
-            st.write(s)
-        return len(s)
-
-    def flush(self) -> None:
-        for st in self.streams:
-            st.flush()
-
-    def isatty(self) -> bool:
-        return bool(getattr(self.streams[0], "isatty", lambda: False)())
-
-
-def _preload_child_modules() -> None:
-    import logging  # noqa: F401
-    import resource  # noqa: F401
-    import traceback  # noqa: F401
-
-    from . import context  # noqa: F401
-
-
-def _child_main(conn: Any, spec: dict[str, Any]) -> None:
-    """Run one stage in this (forked) process and send the result back over ``conn``."""
-    import logging
-    import resource
-    import traceback
-
-    from .context import Context
-
-    st: Stage = spec["stage"]
-    threads = int(spec["params"].get("threads", 1))
-    for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
-        os.environ[var] = str(threads)
-    os.chdir(spec["root"])
-    logf = open(spec["log"], "w", buffering=1)
-    sys.stdout = _Tee(sys.__stdout__, logf)  # type: ignore[assignment]
-    sys.stderr = _Tee(sys.__stderr__, logf)  # type: ignore[assignment]
-    log = logging.getLogger(f"mfm.{st.name}")
-    log.handlers.clear()
-    log.propagate = False
-    log.setLevel(logging.INFO)
-    fh = logging.StreamHandler(logf)
-    fh.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(message)s"))
-    log.addHandler(fh)
-    sh = logging.StreamHandler(sys.__stderr__)
-    sh.setFormatter(logging.Formatter(f"  [{st.name}] %(message)s"))
-    sh.setLevel(logging.WARNING)
-    log.addHandler(sh)
-    log.info("stage %s key %s profile %s", st.name, spec["key"], spec["profile"])
-    ctx = Context(
-        name=st.name,
-        item=st.item,
-        root=spec["root"],
-        out=spec["out"],
-        params=spec["params"],
-        inputs=spec["inputs"],
-        deps=spec["deps"],
-        profile=spec["profile"],
-        log=log,
-        executor_url=spec["executor"],
-        workers=spec["workers"],
-    )
-    result: dict[str, Any]
-    try:
-        st.func(ctx)
-        ctx.close()
-        metrics = ctx._metrics
-        if metrics:
-            with open(Path(spec["out"]) / METRICS_FILE, "w") as f:
-                json.dump(metrics, f, sort_keys=True, indent=1, default=float)
-                f.write("\n")
-        result = {"ok": True, "metrics": json.loads(json.dumps(metrics, default=float))}
-    except BaseException as e:  # noqa: BLE001 - everything is reported to the parent
-        log.error("stage %s failed:\n%s", st.name, traceback.format_exc())
-        result = {"ok": False, "error": f"{type(e).__name__}: {e}"}
-    finally:
-        try:
-            ctx.close()
-        except Exception:  # noqa: BLE001 - the stage's own error is the one to report
-            log.exception("closing the executor failed")
-    own = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    kids = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
-    result["peak_mb"] = round(max(own, kids) / 1024, 1)
-    log.info("finished: %s, peak memory %.1f MB", "ok" if result["ok"] else "failed",
-             result["peak_mb"])
-    sys.stdout.flush()
-    sys.stderr.flush()
-    conn.send(result)
-    conn.close()
-    logf.close()
-    if not result["ok"]:
-        os._exit(1)
+def raw_changes(entry: dict[str, Any] | None, now: dict[str, Any]) -> list[str]:
+    """How the raw files on disk differ from what the pipeline recorded (for status)."""
+    rec = _recorded(entry)
+    if rec is None:
+        return []
+    old = rec.get("outputs", {})
+    out = [f"{f} changed" for f in sorted(set(old) & set(now)) if old[f]["hash"] != now[f]["hash"]]
+    out += [f"{f} missing" for f in sorted(set(old) - set(now))]
+    out += [f"{f} added" for f in sorted(set(now) - set(old))]
+    return out
 
 
 __all__ = ["Engine", "Decision", "Outcome", "RunReport", "build_graph"]

@@ -40,10 +40,15 @@ def verify(
 
 
 def _verify(layout, targets, jobs, executor, workers, keep, echo) -> tuple[bool, list[str]]:
-    eng = Engine(layout, lock_defaults=True, executor=executor, workers=workers, echo=echo)
+    # every file rehashed: verify must not trust an mtime that an edit kept
+    eng = Engine(layout, lock_defaults=True, executor=executor, workers=workers, echo=echo,
+                 checksum=True)
     if not eng.lock["stages"]:
         raise MFMError(f"{layout.lock}: no lock yet; run `mfm run` first")
     decisions = eng.status(eng.graph.select(targets or []) if targets else None)
+    for d in decisions:  # the lock's record of raw data in step with the disk
+        if d.state == FROZEN:
+            eng._record_frozen(eng.graph.stages[d.name], d)
     stale = [d for d in decisions if d.state not in (UP_TO_DATE, FROZEN)]
     if stale:
         names = ", ".join(d.name for d in stale[:5])

@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import fcntl
 import os
+import signal
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -69,16 +71,30 @@ class Layout:
         return self.logs / f"{stage}.log"
 
 
-class RunLock:
-    """An exclusive ``flock`` on artifacts/.mfm/run.lock; the kernel drops it if we die."""
+_HELD: list[int] = []  # fds of the run locks this process holds (a forked child drops them)
 
-    def __init__(self, layout: Layout):
+
+class RunLock:
+    """An exclusive ``flock`` on artifacts/.mfm/run.lock; the kernel drops it if we die.
+
+    The file holds the holder's pid and command while it runs and is emptied on a clean exit,
+    so a lock file that still names a holder when the lock is free was left by a run that was
+    killed: it is taken over, with a message saying so. Stage processes drop their inherited
+    copy of the lock (:func:`drop_inherited_locks`), so only the engine process holds it.
+    """
+
+    def __init__(self, layout: Layout, echo=None):
         self.path = layout.internal / "run.lock"
         self.fd: int | None = None
+        self.echo = echo or (lambda msg: print(msg, file=sys.stderr, flush=True))
 
     def __enter__(self) -> RunLock:
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+        except OSError as e:
+            raise MFMError(f"cannot take the run lock {self.path}: {e.strerror} (is the "
+                           f"artifacts folder read-only?)") from None
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
@@ -87,20 +103,84 @@ class RunLock:
             raise MFMError(
                 f"another mfm run holds {self.path} ({holder}); wait for it to finish or stop it"
             ) from None
+        left = os.pread(fd, 512, 0).decode(errors="replace").strip()
+        if left:
+            pid = left.split(",")[0].removeprefix("pid ").strip()
+            alive = pid.isdigit() and _alive(int(pid))
+            self.echo(f"mfm: taking over the run lock left by a run that did not finish "
+                      f"({left}{'' if alive else '; that process is gone'}); its unfinished "
+                      f"stages were not kept")
         os.ftruncate(fd, 0)
         info = f"pid {os.getpid()}, started {time.strftime('%Y-%m-%d %H:%M:%S')}, " + " ".join(
             ["mfm", *sys.argv[1:]]
         )
         os.pwrite(fd, info.encode(), 0)
         self.fd = fd
+        _HELD.append(fd)
         return self
 
     def __exit__(self, *exc: object) -> None:
         if self.fd is not None:
+            if self.fd in _HELD:
+                _HELD.remove(self.fd)
             os.ftruncate(self.fd, 0)
             fcntl.flock(self.fd, fcntl.LOCK_UN)
             os.close(self.fd)
             self.fd = None
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def drop_inherited_locks() -> None:
+    """In a forked child: close its copies of the parent's run-lock fds. The lock stays held by
+    the parent (flock belongs to the open file, which the parent still has open) and is freed
+    the moment the parent dies, even if this child lives on."""
+    while _HELD:
+        fd = _HELD.pop()
+        try:
+            os.close(fd)
+        except OSError:
+            pass
+
+
+class Interrupted(KeyboardInterrupt):
+    """SIGTERM or SIGHUP received by the engine: handled like Ctrl-C, exit 128 + signal."""
+
+    def __init__(self, signum: int):
+        super().__init__(signum)
+        self.signum = signum
+
+
+class stop_on_signals:
+    """While active, SIGTERM and SIGHUP raise :class:`Interrupted` in the main thread, so a
+    run stops its stage processes, removes their partial outputs and releases the lock."""
+
+    SIGNALS = (signal.SIGTERM, signal.SIGHUP)
+
+    def __enter__(self) -> stop_on_signals:
+        self.old = {}
+        if threading.current_thread() is threading.main_thread():
+            for sig in self.SIGNALS:
+                if signal.getsignal(sig) is signal.SIG_IGN:
+                    continue  # `nohup mfm run ...` ignores SIGHUP: keep it so
+                self.old[sig] = signal.signal(sig, self._raise)
+        return self
+
+    @staticmethod
+    def _raise(signum: int, _frame: object) -> None:
+        raise Interrupted(signum)
+
+    def __exit__(self, *exc: object) -> None:
+        for sig, h in self.old.items():
+            signal.signal(sig, h)
 
 
 def make_writable_and_remove(path: Path) -> None:

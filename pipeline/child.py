@@ -1,0 +1,182 @@
+"""The process a stage runs in: forked by the engine, one per stage run.
+
+What happens here shapes a stage's outputs (the thread count every numeric library runs with,
+the metrics file it writes), so this file is part of every stage's key, like context.py.
+
+The child
+- dies with the engine: ``PR_SET_PDEATHSIG`` sends it SIGKILL when the engine process ends,
+  however it ends (the pool workers of ``ctx.map`` get the same from the child), and it drops
+  its inherited copy of the workspace's run lock, so a killed engine never leaves the workspace
+  locked by an orphan;
+- enforces the thread count of the params (``threads``) in every thread pool already loaded in
+  the process (OpenBLAS, OpenMP, MKL through threadpoolctl; torch's intra-op pool) and, through
+  the environment, in every one loaded later;
+- runs the stage function with its log tee'd to artifacts/logs/<stage>.log and sends the result
+  (ok, metrics or the error, peak memory) back over a pipe. An MFMError, or any exception whose
+  class sets ``named_error = True`` (a raw-log error of the science code, which must not import
+  the engine), is a bad input that its message names: its traceback goes to the log file only.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import sys
+from pathlib import Path
+from typing import Any
+
+from .errors import MFMError
+from .registry import Stage
+
+METRICS_FILE = "metrics.json"
+THREAD_VARS = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")
+
+
+class _Tee:
+    def __init__(self, *streams: Any):
+        self.streams = streams
+
+    def write(self, s: str) -> int:
+        for st in self.streams:
+            st.write(s)
+        return len(s)
+
+    def flush(self) -> None:
+        for st in self.streams:
+            st.flush()
+
+    def isatty(self) -> bool:
+        return bool(getattr(self.streams[0], "isatty", lambda: False)())
+
+
+def die_with_parent(parent_pid: int | None = None) -> None:
+    """Have the kernel SIGKILL this process when its parent ends (Linux); elsewhere a no-op.
+
+    If the parent already died before the call (the race PR_SET_PDEATHSIG cannot see), exit now.
+    """
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        PR_SET_PDEATHSIG = 1
+        libc.prctl(PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
+    except (OSError, AttributeError):
+        return
+    if parent_pid is not None and os.getppid() != parent_pid:
+        os._exit(1)
+
+
+def limit_threads(threads: int) -> Any:
+    """Enforce ``threads`` in this process: the environment for libraries loaded later, and the
+    pools of the libraries already loaded (threadpoolctl; torch if imported). Returns the
+    threadpoolctl limiter, which must stay referenced."""
+    for var in THREAD_VARS:
+        os.environ[var] = str(threads)
+    limiter = None
+    try:
+        from threadpoolctl import threadpool_limits
+
+        limiter = threadpool_limits(limits=threads)
+    except ImportError:  # pragma: no cover - a declared dependency
+        pass
+    if "torch" in sys.modules:
+        torch = sys.modules["torch"]
+        torch.set_num_threads(threads)
+    return limiter
+
+
+def preload() -> None:
+    """Modules every child needs, imported once in the engine instead of in every fork."""
+    import logging  # noqa: F401
+    import resource  # noqa: F401
+    import traceback  # noqa: F401
+
+    import threadpoolctl  # noqa: F401
+
+    from . import context  # noqa: F401
+
+
+def child_main(conn: Any, spec: dict[str, Any]) -> None:
+    """Run one stage in this (forked) process and send the result back over ``conn``."""
+    import logging
+    import resource
+    import traceback
+
+    from .context import Context
+    from .workspace import drop_inherited_locks
+
+    die_with_parent(spec.get("engine_pid"))
+    drop_inherited_locks()
+    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):  # the engine's handlers are
+        if signal.getsignal(sig) is not signal.SIG_IGN:         # its own; nohup's stays
+            signal.signal(sig, signal.SIG_DFL)
+    st: Stage = spec["stage"]
+    threads = int(spec["params"].get("threads", 1))
+    _limiter = limit_threads(threads)  # noqa: F841 - kept alive for the stage's run
+    os.chdir(spec["root"])
+    logf = open(spec["log"], "w", buffering=1)
+    sys.stdout = _Tee(sys.__stdout__, logf)  # type: ignore[assignment]
+    sys.stderr = _Tee(sys.__stderr__, logf)  # type: ignore[assignment]
+    log = logging.getLogger(f"mfm.{st.name}")
+    log.handlers.clear()
+    log.propagate = False
+    log.setLevel(logging.INFO)
+    fh = logging.StreamHandler(logf)
+    fh.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(message)s"))
+    log.addHandler(fh)
+    sh = logging.StreamHandler(sys.__stderr__)
+    sh.setFormatter(logging.Formatter(f"  [{st.name}] %(message)s"))
+    sh.setLevel(logging.WARNING)
+    log.addHandler(sh)
+    log.info("stage %s key %s profile %s", st.name, spec["key"], spec["profile"])
+    ctx = Context(
+        name=st.name,
+        item=st.item,
+        root=spec["root"],
+        out=spec["out"],
+        params=spec["params"],
+        inputs=spec["inputs"],
+        deps=spec["deps"],
+        profile=spec["profile"],
+        log=log,
+        executor_url=spec["executor"],
+        workers=spec["workers"],
+    )
+    result: dict[str, Any]
+    try:
+        st.func(ctx)
+        ctx.close()
+        metrics = ctx._metrics
+        if metrics:
+            with open(Path(spec["out"]) / METRICS_FILE, "w") as f:
+                json.dump(metrics, f, sort_keys=True, indent=1, default=float)
+                f.write("\n")
+        result = {"ok": True, "metrics": json.loads(json.dumps(metrics, default=float))}
+    except BaseException as e:  # noqa: BLE001 - everything is reported to the parent
+        if isinstance(e, MFMError) or getattr(e, "named_error", False):
+            # a bad input, named by its message: the terminal gets the message (the parent
+            # prints it), the log file the traceback too
+            fh.handle(log.makeRecord(log.name, logging.ERROR, __file__, 0,
+                                     "stage %s failed:\n%s", (st.name, traceback.format_exc()),
+                                     None))
+        else:
+            log.error("stage %s failed:\n%s", st.name, traceback.format_exc())
+        result = {"ok": False, "error": f"{type(e).__name__}: {e}"}
+    finally:
+        try:
+            ctx.close()
+        except Exception:  # noqa: BLE001 - the stage's own error is the one to report
+            log.exception("closing the executor failed")
+    own = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    kids = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+    result["peak_mb"] = round(max(own, kids) / 1024, 1)
+    log.info("finished: %s, peak memory %.1f MB", "ok" if result["ok"] else "failed",
+             result["peak_mb"])
+    sys.stdout.flush()
+    sys.stderr.flush()
+    conn.send(result)
+    conn.close()
+    logf.close()
+    if not result["ok"]:
+        os._exit(1)
