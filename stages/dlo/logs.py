@@ -21,13 +21,39 @@ SHAPE = "/sim/dlo/shape"
 DEMO = "/demo/pose"
 
 
+def _whole(scan) -> None:
+    """A DLO run is one continuous record: any cut or corrupt chunk makes it unusable."""
+    why = scan.damage()
+    if why:
+        raise LogError(scan.path, why)
+
+
+def _check_times(path: Path, topic: str, stamps: np.ndarray, what: str,
+                 strict: bool = True) -> None:
+    step = np.diff(stamps)
+    bad = np.flatnonzero(step <= 0 if strict else step < 0)
+    if len(bad):
+        order = "strictly increasing" if strict else "non-decreasing"
+        raise LogError(path, f"{what} out of order{' or duplicated' if strict else ''} at "
+                             f"{len(bad)} place(s) (expected {order} times)", topic=topic,
+                       time_ns=int(stamps[bad[0] + 1]))
+
+
 def read_run(path: Path) -> dict:
     """One controller run: the TensionControl fields (t in s from the first message), the
-    phase names and boundaries, and the run's metadata."""
+    phase names and boundaries, and the run's metadata.
+
+    Checked, each failure a :class:`LogError` naming the file, topic and time: the file is
+    complete (a footer, no corrupt chunk), the control topic has its type and fixed layout,
+    header stamps and log times strictly increase, every value is finite, the run metadata
+    names the controller, and a run of several phases has /dlo/phase with a start and an end
+    for each, in order, and control messages only of those phases."""
+    path = Path(path)
     scan = scan_mcap(path, {CONTROL, PHASE, SHAPE})
+    _whole(scan)
     if CONTROL not in scan.topics:
         raise LogError(path, f"no {CONTROL} topic (mfm_msgs/msg/TensionControl) in the log; "
-                       f"topics present: {sorted(scan.topics)}")
+                       f"topics present: {sorted(scan.all_topics)}")
     td = scan.topics[CONTROL]
     if td.schema != "mfm_msgs/msg/TensionControl":
         raise LogError(path, f"expected mfm_msgs/msg/TensionControl, found {td.schema}",
@@ -38,15 +64,10 @@ def read_run(path: Path) -> dict:
                        "mfm_msgs/msg/TensionControl with frame_id 'task')", topic=CONTROL)
     if len(data["stamp"]) < 2:
         raise LogError(path, "fewer than two control steps", topic=CONTROL)
-    if np.any(np.diff(data["stamp"]) <= 0):
-        i = int(np.flatnonzero(np.diff(data["stamp"]) <= 0)[0])
-        raise LogError(path, "control steps out of order or duplicated", topic=CONTROL,
-                       time_ns=int(data["stamp"][i + 1]))
-    if not np.isfinite(data["force"]).all():
-        i = int(np.flatnonzero(~np.isfinite(data["force"]).all(axis=1))[0])
-        raise LogError(path, "non-finite measured force", topic=CONTROL,
-                       time_ns=int(data["stamp"][i]))
+    _check_times(path, CONTROL, data["stamp"], "control steps (header stamps)")
+    _check_times(path, CONTROL, td.log_time, "control steps (log times)")
     run = scan.metadata.get("run", {})
+    _check_finite(path, data, run.get("controller"))
     if "controller" not in run:
         raise LogError(path, "no 'run' metadata record with the controller name")
     t0 = int(data["stamp"][0])
@@ -55,11 +76,16 @@ def read_run(path: Path) -> dict:
         st = msg.header.stamp
         return (st.sec * 1_000_000_000 + st.nanosec - t0) / 1e9
 
+    phases = json.loads(run.get("phases", '["run"]'))
     events = []
     if PHASE in scan.topics:
         p = scan.topics[PHASE]
+        # one phase's end and the next one's start share an instant
+        _check_times(path, PHASE, p.log_time, "phase markers (log times)", strict=False)
         events = [(since_t0(m), m.phase, m.event)
                   for m in decode_generic(p.schema, scan.schemas[p.schema], p.payloads)]
+    if len(phases) > 1:
+        _check_phases(path, phases, events, data, t0)
     shapes = []
     if SHAPE in scan.topics:      # simulated runs only: the DLO's centreline (world frame)
         sh = scan.topics[SHAPE]
@@ -68,20 +94,79 @@ def read_run(path: Path) -> dict:
                   for m in decode_generic(sh.schema, scan.schemas[sh.schema], sh.payloads)]
     data["shapes"] = shapes
     data["t"] = (data["stamp"] - t0) / 1e9
-    data["phases"] = json.loads(run.get("phases", '["run"]'))
+    data["phases"] = phases
     data["events"] = events
     data["meta"] = dict(run)
     data["path"] = str(path)
     return data
 
 
+#: Fields that are NaN by design where they do not apply (docs/raw-logs.md): the FT reference
+#: of an FVT step, u_f of an FT step or of an inactive one, the condition number of the first
+#: step (no Jacobian yet). Everything else must be finite in every step.
+ALWAYS_FINITE = ("force", "force_magnitude_reference", "velocity_reference", "u",
+                 "command_velocity", "grasp_position")
+ACTIVE_FINITE = {"FT": ("force_reference",), "FVT": ("u_f",)}
+
+
+def _check_finite(path: Path, data: dict, controller: str | None) -> None:
+    n = len(data["stamp"])
+    rules = [(name, np.ones(n, bool)) for name in ALWAYS_FINITE]
+    rules.append(("inverse_condition_number", np.arange(n) > 0))
+    rules += [(name, data["active"]) for name in ACTIVE_FINITE.get(controller or "", ())]
+    for name, where in rules:
+        v = data[name].reshape(n, -1)
+        bad = where & ~np.isfinite(v).all(axis=1)
+        if bad.any():
+            i = int(np.flatnonzero(bad)[0])
+            raise LogError(path, f"non-finite {name} in {int(bad.sum())} control step(s) "
+                                 f"(expected finite values there)", topic=CONTROL,
+                           time_ns=int(data["stamp"][i]))
+
+
+def _check_phases(path: Path, phases: list[str], events: list, data: dict, t0: int) -> None:
+    """A multi-phase run (the cleat): every phase starts and ends once, in order."""
+    if not events:
+        raise LogError(path, f"no {PHASE} markers (mfm_msgs/msg/PhaseEvent), but the run's "
+                             f"metadata declares the phases {', '.join(phases)}: expected a "
+                             f"start and an end for each", topic=PHASE)
+    # the declared phases' start and end markers (other markers, such as the FVT stage
+    # switch inside phase 1, may come between them)
+    marks = [(t, ph, ev) for t, ph, ev in events if ph in phases and ev in ("start", "end")]
+    want = [(ph, ev) for ph in phases for ev in ("start", "end")]
+    seen = [(ph, ev) for _t, ph, ev in marks]
+    if seen != want:
+        missing = [f"{ph} {ev}" for ph, ev in want if (ph, ev) not in seen]
+        twice = sorted({f"{ph} {ev}" for ph, ev in seen if seen.count((ph, ev)) > 1})
+        detail = (f"missing {', '.join(missing)}" if missing else
+                  f"repeated {', '.join(twice)}" if twice else "out of order")
+        raise LogError(path, f"phase markers {detail} (expected a start and an end of each of "
+                             f"{', '.join(phases)}, in that order)", topic=PHASE)
+    times = [t for t, _ph, _ev in marks]
+    if any(b < a for a, b in zip(times, times[1:], strict=False)):
+        raise LogError(path, "phase markers out of time order", topic=PHASE)
+    bad = np.flatnonzero(data["phase"] >= len(phases))
+    if len(bad):
+        raise LogError(path, f"control step of phase index {int(data['phase'][bad[0]])}, but "
+                             f"the run has {len(phases)} phases", topic=CONTROL,
+                       time_ns=int(data["stamp"][bad[0]]))
+
+
 def read_demo(path: Path) -> dict:
+    path = Path(path)
     scan = scan_mcap(path, {DEMO, PHASE})
+    _whole(scan)
     if DEMO not in scan.topics:
         raise LogError(path, f"no {DEMO} topic (geometry_msgs/msg/PoseStamped) in the log")
     d = decode_pose(scan.topics[DEMO].payloads)
     if d is None:
         raise LogError(path, "pose messages of unequal length", topic=DEMO)
+    if len(d["stamp"]) < 2:
+        raise LogError(path, "fewer than two demonstration poses", topic=DEMO)
+    _check_times(path, DEMO, d["stamp"], "demonstration poses")
+    for name in ("position", "orientation"):
+        if not np.isfinite(d[name]).all():
+            raise LogError(path, f"non-finite {name} in the demonstration", topic=DEMO)
     d["t"] = (d["stamp"] - d["stamp"][0]) / 1e9
     d["meta"] = dict(scan.metadata.get("demonstration", {}))
     return d

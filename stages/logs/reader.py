@@ -29,6 +29,8 @@ OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK, OP_METADATA, OP_DATA_END, OP_FOOTER
 class LogError(Exception):
     """A problem in a raw log; the message says where and what was expected."""
 
+    named_error = True  # the engine shows the message, not a traceback (pipeline/child.py)
+
     def __init__(self, file: str | Path, what: str, *, topic: str | None = None,
                  trial: int | None = None, time_ns: int | None = None):
         self.file, self.topic, self.trial, self.time_ns, self.what = (
@@ -60,6 +62,19 @@ class McapScan:
     truncated_at_ns: int | None = None      # log time of the last message before a cut
     damaged: list[tuple[int, int, str]] = field(default_factory=list)  # (start, end, why)
     all_topics: dict[str, str] = field(default_factory=dict)  # every channel: topic -> schema
+    truncated_offset: int | None = None     # byte offset of the cut (or of the missing footer)
+
+    def damage(self) -> str | None:
+        """What is wrong with the file as a whole (a cut, corrupt chunks), or None."""
+        parts = []
+        if self.truncated_at_ns is not None:
+            after = (f"after the message at t={self.truncated_at_ns / 1e9:.3f} s"
+                     if self.truncated_at_ns else "before any message")
+            parts.append(f"file truncated at byte {self.truncated_offset} ({after}; expected a "
+                         f"complete MCAP ending in a footer)")
+        for t0, t1, why in self.damaged:
+            parts.append(f"{why} between t={t0 / 1e9:.3f} and {t1 / 1e9:.3f} s")
+        return "; ".join(parts) or None
 
 
 def _string(buf: memoryview, off: int) -> tuple[str, int]:
@@ -145,15 +160,8 @@ def scan_mcap(path: str | Path, topics: set[str] | None = None) -> McapScan:
             topic, _o = _string(buf, body + 4)
             channels[cid] = (topic, sid)
 
-    while off < end:
-        if off + 9 > end:
-            truncated_at = last_time if last_time is not None else 0
-            break
-        op, ln = unpack("<BQ", data, off)
-        body = off + 9
-        if body + ln > end:
-            truncated_at = last_time if last_time is not None else 0
-            break
+    def _top_record(op: int, data: memoryview, body: int, ln: int) -> bool:
+        """One top-level record; True at the footer."""
         if op == OP_CHUNK:
             t0, t1, usize, ucrc = unpack("<QQQI", data, body)
             comp, o = _string(data, body + 28)
@@ -174,7 +182,7 @@ def scan_mcap(path: str | Path, topics: set[str] | None = None) -> McapScan:
             else:
                 messages(memoryview(chunk), 0, len(chunk))
         elif op == OP_MESSAGE:  # an unchunked file
-            messages(data, off, body + ln)
+            messages(data, body - 9, body + ln)
         elif op in (OP_SCHEMA, OP_CHANNEL):
             record(op, data, body)
         elif op == OP_METADATA:
@@ -182,8 +190,34 @@ def scan_mcap(path: str | Path, topics: set[str] | None = None) -> McapScan:
             meta, _o = _map(data, o)
             metadata[name] = meta
         elif op == OP_FOOTER:
+            return True
+        return False
+
+    footer = False
+    cut_at: int | None = None
+    while off < end:
+        if off + 9 > end:
+            cut_at = off
+            break
+        op, ln = unpack("<BQ", data, off)
+        body = off + 9
+        if body + ln > end:
+            cut_at = off
+            break
+        try:
+            footer = _top_record(op, data, body, ln)
+        except (struct.error, UnicodeDecodeError, IndexError, ValueError, OverflowError) as e:
+            raise LogError(path, f"malformed MCAP record (opcode 0x{op:02x}) at byte {off}: {e} "
+                                 f"(expected a valid MCAP file)") from None
+        if footer:
             break
         off = body + ln  # past DataEnd come the summary's schemas and channels: read them too
+    if not footer:  # cut inside a record, or cleanly between two: either way incomplete
+        truncated_at = last_time if last_time is not None else 0
+        truncated_offset: int | None = cut_at if cut_at is not None else end
+    else:
+        truncated_offset = None
+
     by_topic: dict[str, TopicData] = {}
     schema_texts = {name: text for name, text in schemas_by_id.values()}
     all_topics = {}
@@ -194,7 +228,8 @@ def scan_mcap(path: str | Path, topics: set[str] | None = None) -> McapScan:
             continue
         times, payloads = per_topic.get(topic, ([], []))
         by_topic[topic] = TopicData(topic, name, np.array(times, dtype=np.int64), payloads)
-    return McapScan(path, by_topic, metadata, schema_texts, truncated_at, damaged, all_topics)
+    return McapScan(path, by_topic, metadata, schema_texts, truncated_at, damaged, all_topics,
+                    truncated_offset)
 
 
 # -- fast fixed-layout decoders ----------------------------------------------------------------

@@ -358,6 +358,7 @@ def _chapter4(ctx, rep: Report, pub: dict, out: Path) -> None:
     src = ctx.input("dlo.analysis")
     table = _json(src / "table41.json")
     cleat = _json(src / "cleat.json")
+    quarantined = {q["run"]: q["reason"] for q in _json(src / "quarantined.json")}
     stab = _json(ctx.input("dlo.stability", "stability.json"))
     fig = np.load(src / "figures.npz")
     body = rep.section("Chapter 4: FT and FVT tension control (simulated WAM and DLOs)")
@@ -369,7 +370,9 @@ def _chapter4(ctx, rep: Report, pub: dict, out: Path) -> None:
         r = table.get(name)
         pr = p41[name]
         if r is None:
-            t.add(*name.upper().split("-"), "not run: no log", "", "", "", "", "")
+            why = (f"quarantined: {quarantined[name]}" if name in quarantined
+                   else "not run: no log")
+            t.add(*name.upper().split("-"), why, "", "", "", "", "")
             continue
         err = f"{r['force_error_mean_n']:.2f} +- {r['force_error_std_n']:.2f}"
         ang = (f"{r['offset_angle_mean_deg']:.2f} +- {r['offset_angle_std_deg']:.2f}"

@@ -9,6 +9,10 @@ measured on the step itself):
   and commanded directions), the inverse condition number's range and its correlation with the
   FT offset angle (the claim of Figure 4.8).
 The cleat run: the force error while FVT is active in phases 1 and 4 (Figure 4.12).
+Every log is checked (stages/dlo/logs.py: complete, CRCs, topics, finite values, time order,
+the cleat's phase markers) and each post run that dlo.post's controllers x DLOs expect must be
+there; a bad one fails the stage, or with ``dlo.analysis.on_bad_run = "quarantine"`` is left
+out of Table 4.1 and listed in quarantined.json (the cleat's single run is never left out).
 Outputs: table41.json (everything above, per run), cleat.json, figures.npz (time series
 decimated to 50 Hz: t, |f|, offset angle, inverse condition number, u_f, the two angles, per
 run; the cleat's |f|, phase and active flag), and metrics.
@@ -17,8 +21,6 @@ run; the cleat's |f|, phase and active flag), and metrics.
 from __future__ import annotations
 
 from pipeline import MFMError, stage
-
-RUNS = ("ft-fishing_line", "ft-rope", "fvt-fishing_line", "fvt-rope")
 
 
 def summarise(run: dict, transient_s: float) -> dict:
@@ -118,8 +120,14 @@ def json_list(text: str) -> list:
         return []
 
 
-@stage("dlo.analysis", inputs=["dlo.record@post", "dlo.record@cleat"], params=["dlo.analysis"],
-       outputs=["table41.json", "cleat.json", "figures.npz"])
+def expected_runs(controllers: list[str], dlos: list[str]) -> list[str]:
+    """The post task's log names, as dlo.record@post writes them (controller x DLO)."""
+    return [f"{c.lower()}-{d}" for c in controllers for d in dlos]
+
+
+@stage("dlo.analysis", inputs=["dlo.record@post", "dlo.record@cleat"],
+       params=["dlo.analysis", "dlo.post.controllers", "dlo.post.dlos"],
+       outputs=["table41.json", "cleat.json", "figures.npz", "quarantined.json"])
 def analysis(ctx) -> None:
     """Table 4.1, the per-axis FT errors, the FVT internals and the figures' data."""
     import json
@@ -128,17 +136,37 @@ def analysis(ctx) -> None:
 
     from stages.dlo.analysis import horn_wraps, is_figure_eight, offset_angle_deg
     from stages.dlo.logs import read_run
+    from stages.logs.reader import LogError
 
     a = ctx.params.table("dlo.analysis")
     folder = ctx.input("dlo.record@post", "dlo/post")
-    files = sorted(p for p in folder.glob("*.mcap") if p.stem in RUNS)
-    if not files:
-        raise MFMError(f"dlo.analysis: no controller logs in {folder} (expected "
-                       f"{', '.join(r + '.mcap' for r in RUNS)})")
+    expected = expected_runs(ctx.params["dlo.post.controllers"], ctx.params["dlo.post.dlos"])
+    quarantine = a["on_bad_run"] == "quarantine"
+    quarantined: list[dict] = []   # {run, reason}: no path (an output must not hold one)
+
+    def bad(name: str, reason: str) -> None:
+        if not quarantine:
+            raise MFMError(f"dlo.analysis: {reason} (set dlo.analysis.on_bad_run = "
+                           f"\"quarantine\" to leave this run out of Table 4.1 instead)")
+        ctx.log.warning("quarantined %s: %s", name, reason)
+        quarantined.append({"run": name, "reason": reason.split(": ", 1)[-1]})
+
+    runs = {}
+    for name in expected:
+        path = folder / f"{name}.mcap"
+        if not path.exists():
+            bad(name, f"{path}: missing (dlo.post.controllers x dlo.post.dlos expect "
+                      f"{', '.join(r + '.mcap' for r in expected)})")
+            continue
+        try:
+            runs[name] = read_run(path)
+        except LogError as e:
+            bad(name, str(e))
+    if not runs:
+        raise MFMError(f"dlo.analysis: no usable controller log in {folder} (expected "
+                       f"{', '.join(r + '.mcap' for r in expected)})")
     table, series = {}, {}
-    for path in files:
-        run = read_run(path)
-        name = path.stem
+    for name, run in runs.items():
         table[name] = summarise(run, a["transient_s"])
         step = max(1, int(round(_rate(run) / a["figure_hz"])))
         f = run["force"]
@@ -165,7 +193,11 @@ def analysis(ctx) -> None:
     cleat_path = ctx.input("dlo.record@cleat", "dlo/cleat") / "fvt-rope.mcap"
     if not cleat_path.exists():
         raise MFMError(f"dlo.analysis: {cleat_path} is missing (the cleat task's FVT run)")
-    crun = read_run(cleat_path)
+    try:
+        crun = read_run(cleat_path)
+    except LogError as e:  # the task's only run: nothing to report without it, in any mode
+        raise MFMError(f"dlo.analysis: {e} (the cleat task has this one run, so it cannot be "
+                       f"quarantined)") from None
     cleat = cleat_summary(crun)
     step = max(1, int(round(_rate(crun) / a["figure_hz"])))
     series["cleat/t"] = crun["t"][::step]
@@ -191,9 +223,11 @@ def analysis(ctx) -> None:
         cleat["figure_eight"] = is_figure_eight(cleat["horn_wrap_deg"])
     (ctx.out / "cleat.json").write_text(json.dumps(cleat, indent=2, sort_keys=True) + "\n")
     (ctx.out / "table41.json").write_text(json.dumps(table, indent=2, sort_keys=True) + "\n")
+    (ctx.out / "quarantined.json").write_text(json.dumps(quarantined, indent=2) + "\n")
     with open(ctx.out / "figures.npz", "wb") as fh:
         np.savez(fh, **dict(sorted(series.items())))
     metrics = {f"{name}.{k}": v for name, row in table.items() for k, v in row.items()
                if isinstance(v, float)}
     metrics.update({f"cleat.{k}": v for k, v in cleat.items() if isinstance(v, float)})
+    metrics["quarantined_runs"] = quarantined
     ctx.metrics(metrics)
