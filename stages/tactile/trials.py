@@ -63,6 +63,8 @@ class SessionTrials:
     trial_row: np.ndarray                  # (N,) int32: index into rows
     dropped: list[dict] = field(default_factory=list)  # {file, trial, reason}
     messages: int = 0
+    session_meta: dict = field(default_factory=dict)   # the file's "session" metadata record
+    event_sessions: list[int] = field(default_factory=list)  # session ids the events carry
 
 
 def _get(msg: object, path: str):
@@ -109,9 +111,9 @@ def _events(scan: McapScan, topic: str) -> list:
     return decode_generic(td.schema, scan.schemas[td.schema], td.payloads)
 
 
-def _first_backwards(t: np.ndarray) -> int | None:
-    bad = np.nonzero(np.diff(t) <= 0)[0]
-    return int(t[bad[0] + 1]) if len(bad) else None
+def _backwards(t: np.ndarray) -> np.ndarray:
+    """Log times (ns) of every sample that does not come strictly after the one before."""
+    return t[np.nonzero(np.diff(t) <= 0)[0] + 1]
 
 
 def _nearest(t: np.ndarray, query: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -205,6 +207,9 @@ def read_session(path: str | Path, ingest: Ingest, limits: Limits) -> tuple[
                                           f"MCAP with a footer)", trial=tid,
                                     time_ns=scan.truncated_at_ns)
     lost_spans: list[LogError] = []
+    if scan.truncated_at_ns is not None:  # whatever was recorded after the cut is lost
+        lost_spans.append(LogError(path, f"{scan.damage().split(';')[0]}: any trial recorded "
+                                         f"after it is lost", time_ns=scan.truncated_at_ns))
     for t0, t1, why in scan.damaged:
         for tid, (a, b) in spans.items():
             if a <= t1 and t0 <= b and tid not in bad:
@@ -218,10 +223,10 @@ def read_session(path: str | Path, ingest: Ingest, limits: Limits) -> tuple[
     wt, wv = _wrench(scan, ingest.wrench_topic)
     for topic, t in [(tp, s["time"]) for tp, s in zip(ingest.biotac_topics, streams,
                                                        strict=True)] + [(ingest.wrench_topic, wt)]:
-        first = _first_backwards(t)
-        if first is not None:
-            flag(first, LogError(path, "time goes backwards (expected strictly increasing "
-                                       "log times)", topic=topic, time_ns=first), whole=True)
+        for when in _backwards(t):  # every one: each lands in its own trial (or the file)
+            flag(int(when), LogError(path, "time goes backwards (expected strictly increasing "
+                                           "log times)", topic=topic, time_ns=int(when)),
+                 whole=True)
     for topic, s in zip(ingest.biotac_topics, streams, strict=True):
         for name in ("electrodes", "pdc"):
             v = s[name]
@@ -304,7 +309,9 @@ def read_session(path: str | Path, ingest: Ingest, limits: Limits) -> tuple[
     data = SessionTrials(
         rows=rows, electrodes=cat(el_out, (2, 19), np.int16), pdc=cat(pdc_out, (2,), np.int16),
         wrench=cat(w_out, (6,), float), time_ns=cat(t_out, (), np.int64),
-        trial_row=cat(row_out, (), np.int32), messages=n_msgs)
+        trial_row=cat(row_out, (), np.int32), messages=n_msgs,
+        session_meta=dict(scan.metadata.get("session", {})),
+        event_sessions=sorted({int(ev.session) for ev in events}))
     errs = [bad[t] for t in sorted(bad)] + lost_spans
     data.dropped = [{"file": path.name, "trial": e.trial, "reason": e.what} for e in errs]
     return data, errs

@@ -9,25 +9,92 @@ trial_row.npy (N,) int32 (the row of trials.parquet each frame belongs to).
 
 from __future__ import annotations
 
+import re
+
 from pipeline import MFMError, stage
+
+SESSION_NAME = re.compile(r"session-(\d+)\.mcap$")
 
 
 def read_one(job: dict) -> dict:
     """Worker: one session file (runs in a process of the executor)."""
+    import hashlib
+
     from stages.logs.reader import LogError
     from stages.tactile.trials import Ingest, Limits, read_session
 
+    with open(job["path"], "rb") as f:
+        digest = hashlib.file_digest(f, "sha256").hexdigest()
     try:
         data, errors = read_session(job["path"], Ingest(**job["ingest"]), Limits(**job["limits"]))
     except LogError as e:
-        return {"fatal": str(e)}
+        return {"fatal": str(e), "sha256": digest}
     if errors and job["mode"] == "fail":
-        return {"fatal": str(errors[0])}
-    return {"data": data, "errors": [str(e) for e in errors]}
+        return {"fatal": str(errors[0]), "sha256": digest}
+    return {"data": data, "errors": [str(e) for e in errors], "sha256": digest}
+
+
+def check_sessions(folder, files: list, results: list[dict], expected: int) -> None:
+    """The session files are the protocol's sessions, each once: the name, the file's session
+    metadata and its trial events agree on the session number; no two files are the same
+    recording; sessions 1..expected are all there and no other. Raises an MFMError naming the
+    files."""
+    by_hash: dict[str, str] = {}
+    by_session: dict[int, str] = {}
+    problems: list[str] = []
+    for path, r in zip(files, results, strict=True):
+        name = path.name
+        if r["sha256"] in by_hash:
+            problems.append(f"{name} is byte for byte the same file as {by_hash[r['sha256']]} "
+                            f"(a copied session would put the same trials in two folds)")
+            continue
+        by_hash[r["sha256"]] = name
+        d = r.get("data")
+        if d is None:
+            continue
+        ids = set()
+        m = SESSION_NAME.search(name)
+        if m:
+            ids.add(("file name", int(m.group(1))))
+        meta = d.session_meta.get("session")
+        if meta is not None:
+            try:
+                ids.add(("session metadata", int(meta)))
+            except ValueError:
+                problems.append(f"{name}: session metadata {meta!r} is not a number")
+        if len(d.event_sessions) > 1:
+            problems.append(f"{name}: its trial events name several sessions "
+                            f"({', '.join(map(str, d.event_sessions))}); expected one")
+        elif d.event_sessions:  # TrialEvent.session is 0-based (docs/raw-logs.md)
+            ids.add(("trial events (0-based + 1)", d.event_sessions[0] + 1))
+        numbers = {n for _w, n in ids}
+        if len(numbers) > 1:
+            problems.append(f"{name}: the session number differs between "
+                            + ", ".join(f"the {w} ({n})" for w, n in sorted(ids)))
+            continue
+        if not numbers:
+            continue
+        n = numbers.pop()
+        if n in by_session:
+            problems.append(f"{name} and {by_session[n]} are both session {n}")
+        else:
+            by_session[n] = name
+    if not problems and by_session:
+        missing = [n for n in range(1, expected + 1) if n not in by_session]
+        extra = sorted(n for n in by_session if not 1 <= n <= expected)
+        if missing:
+            problems.append(f"session(s) {', '.join(map(str, missing))} missing (expected "
+                            f"sessions 1-{expected}, tactile.protocol.*.sessions; found "
+                            f"{', '.join(by_session[n] for n in sorted(by_session))})")
+        if extra:
+            problems.append(f"session(s) {', '.join(map(str, extra))} beyond the protocol's "
+                            f"{expected} ({', '.join(by_session[n] for n in extra)})")
+    if problems:
+        raise MFMError(f"{folder}: " + "; ".join(problems))
 
 
 @stage("tactile.trials", foreach=["ch2", "ch3"], inputs=["tactile.record@{item}"],
-       params=["tactile.ingest", "tactile.trials"],
+       params=["tactile.ingest", "tactile.trials", "tactile.protocol.{item}.sessions"],
        outputs=["trials.parquet", "electrodes.npy", "pdc.npy", "wrench.npy", "time_ns.npy",
                 "trial_row.npy"])
 def trials(ctx) -> None:
@@ -58,6 +125,7 @@ def trials(ctx) -> None:
     if fatal:
         raise MFMError(fatal[0] + (f" (and {len(fatal) - 1} more files)" if len(fatal) > 1
                                    else ""))
+    check_sessions(folder, files, results, int(ctx.params[f"tactile.protocol.{P}.sessions"]))
     rows, parts, dropped, messages = [], [], [], 0
     for r in results:
         d = r["data"]
