@@ -349,6 +349,19 @@ def estimate_forces(model, tared: np.ndarray, pdc_tared: np.ndarray | None = Non
     (the original inference code's rule), when PDC is given."""
     import torch
 
+    from stages.tactile.images import check_electrodes
+
+    tared = check_electrodes(tared, "estimate_forces: tared electrodes")
+    if tared.ndim != 2:
+        raise ValueError(f"estimate_forces: tared electrodes: expected shape (n, 19), got "
+                         f"{tared.shape}")
+    if pdc_tared is not None:
+        pdc_tared = np.asarray(pdc_tared)
+        if pdc_tared.shape != (len(tared),):
+            raise ValueError(f"estimate_forces: pdc_tared: expected shape ({len(tared)},), one "
+                             f"value per frame, got {pdc_tared.shape}")
+        if np.issubdtype(pdc_tared.dtype, np.inexact) and not np.isfinite(pdc_tared).all():
+            raise ValueError("estimate_forces: pdc_tared holds NaN or infinite values")
     out = []
     with torch.no_grad():
         for i in range(0, len(tared), batch):

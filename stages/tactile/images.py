@@ -24,6 +24,29 @@ LAYOUT_XY = np.array([
 ])
 SIZE = 20
 GRADIENT_TOL = 1e-12
+N_ELECTRODES = len(LAYOUT_XY)
+
+
+def check_electrodes(values: np.ndarray, what: str = "electrode values",
+                     single: bool = False) -> np.ndarray:
+    """``values`` as an array of shape (..., 19) ((19,) when ``single``) of finite numbers, or a
+    ValueError that says what was expected and what came. The library's entry points call it:
+    a NaN or a missing electrode would otherwise pass silently into images and forces."""
+    v = np.asarray(values)
+    expected = "(19,)" if single else "(..., 19)"
+    if v.ndim == 0 or v.shape[-1] != N_ELECTRODES or (single and v.ndim != 1):
+        raise ValueError(f"{what}: expected shape {expected}, one value per BioTac electrode "
+                         f"(19), got shape {v.shape}")
+    if not (np.issubdtype(v.dtype, np.number) or v.dtype == bool):
+        raise ValueError(f"{what}: expected numbers, got dtype {v.dtype}")
+    if np.issubdtype(v.dtype, np.inexact):
+        finite = np.isfinite(v)
+        if not finite.all():
+            bad = np.argwhere(~finite)
+            raise ValueError(f"{what}: {len(bad)} of {v.size} values are NaN or infinite (first "
+                             f"at index {tuple(int(i) for i in bad[0])}); expected finite "
+                             f"electrode values")
+    return v
 
 
 def pixel_centres(size: int = SIZE) -> tuple[np.ndarray, np.ndarray]:
@@ -58,6 +81,6 @@ class TactileImager:
     def __call__(self, changes: np.ndarray) -> np.ndarray:
         """(..., 19) electrode changes -> (..., size, size) float32 images (one matmul, in
         float32: the 19-term sums keep a relative error near 1e-7)."""
-        v = np.asarray(changes, dtype=np.float32)
+        v = np.asarray(check_electrodes(changes, "TactileImager input"), dtype=np.float32)
         flat = v.reshape(-1, v.shape[-1]) @ self._mt32
         return flat.reshape(*v.shape[:-1], self.size, self.size)

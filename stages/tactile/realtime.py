@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from stages.tactile.images import TactileImager
+from stages.tactile.images import TactileImager, check_electrodes
 
 
 @dataclass
@@ -63,7 +63,8 @@ class DirectionEstimator:
 
     def update(self, time_ns: int, electrodes: np.ndarray) -> Estimate:
         t0 = time.perf_counter()
-        e = np.asarray(electrodes, dtype=np.float64)
+        e = np.asarray(check_electrodes(electrodes, f"DirectionEstimator.update at {time_ns} ns",
+                                        single=True), dtype=np.float64)
         if self.baseline is None:
             self.base.append(e)
             if len(self.base) >= self.baseline_frames:
@@ -232,16 +233,78 @@ def load_models(path: str, prefix_mean: str = "mean.", prefix_var: str = "var.")
     return build("", "direction"), None
 
 
-def replay(session: str, models: str, sensor_topic: str = "/biotac/left") -> dict:
-    """Run the estimator over a recorded session; print and return the decisions."""
-    from stages.logs.reader import decode_biotac, scan_mcap
+class ReplayError(Exception):
+    """A session or model file that ``mfm replay`` refuses; the message says why."""
 
-    mean_net, var_net = load_models(models)
-    scan = scan_mcap(session, {sensor_topic, "/trial/events"})
+
+def check_model_file(path: str) -> str | None:
+    """If ``path`` lies in a workspace's run-cache (artifacts/<stage>/... or
+    artifacts/cache/<key>/...), compare its SHA-256 with what the run-cache entry recorded;
+    raise ReplayError on a mismatch. Returns what was checked, or None for a file outside any
+    run-cache (nothing to check it against)."""
+    import hashlib
+    import json
+    from pathlib import Path
+
+    real = Path(path).resolve()
+    for parent in real.parents:
+        if parent.name == "cache" and parent.parent.name == "artifacts":
+            key = real.relative_to(parent).parts[0]
+            rel = real.relative_to(parent / key).as_posix()
+            meta = parent / f"{key}.json"
+            try:
+                outputs = json.loads(meta.read_text())["outputs"]
+            except (OSError, ValueError, KeyError):
+                raise ReplayError(f"{path}: in the run-cache entry {key}, which has no readable "
+                                  f"record {meta.name} (an incomplete entry: rerun the stage)"
+                                  ) from None
+            if rel not in outputs:
+                raise ReplayError(f"{path}: not an output the run-cache entry {key} recorded")
+            with open(real, "rb") as f:
+                digest = hashlib.file_digest(f, "sha256").hexdigest()
+            if digest != outputs[rel]["hash"]:
+                raise ReplayError(f"{path}: SHA-256 {digest[:12]} differs from the "
+                                  f"{outputs[rel]['hash'][:12]} its stage wrote (the file was "
+                                  f"modified or damaged: rerun `mfm run --force` on the stage)")
+            return f"matches run-cache entry {key}"
+    return None
+
+
+def replay(session: str, models: str, sensor_topic: str = "/biotac/left",
+           allow_damaged: bool = False) -> dict:
+    """Run the estimator over a recorded session; print and return the decisions.
+
+    A damaged session (cut short, a corrupt chunk) is refused unless ``allow_damaged``, and a
+    model file from a run-cache must match the hash its stage recorded (ReplayError)."""
+    from stages.logs.reader import LogError, decode_biotac, decode_generic, scan_mcap
+
+    checked = check_model_file(models)
+    try:
+        mean_net, var_net = load_models(models)
+    except Exception as e:  # noqa: BLE001 - safetensors and torch raise their own types
+        raise ReplayError(f"{models}: not a tactile.mve or tactile.cnn model file "
+                          f"({type(e).__name__}: {e})") from None
+    try:
+        scan = scan_mcap(session, {sensor_topic, "/trial/events"})
+    except LogError as e:
+        raise ReplayError(str(e)) from None
+    damage = scan.damage()
+    if damage and not allow_damaged:
+        raise ReplayError(f"{session}: {damage}; refusing a damaged log (--allow-damaged "
+                          f"replays its complete part)")
+    if damage:
+        print(f"warning: {session}: {damage}; replaying the complete part", file=sys.stderr)
+    for topic in (sensor_topic, "/trial/events"):
+        if topic not in scan.topics:
+            raise ReplayError(f"{session}: no topic {topic} (the file has "
+                              f"{', '.join(sorted(scan.all_topics)) or 'no topics'})")
     frames = decode_biotac(scan.topics[sensor_topic].payloads)
+    if frames is None:
+        raise ReplayError(f"{session}, topic {sensor_topic}: BioTac messages of unequal length "
+                          f"(expected mfm_msgs/msg/BioTac)")
+    if checked:
+        print(f"models {models}: {checked}")
     est = DirectionEstimator(mean_net, var_net)
-    from stages.logs.reader import decode_generic
-
     td = scan.topics["/trial/events"]
     events = decode_generic(td.schema, scan.schemas[td.schema], td.payloads)
     stable = sorted(e.header.stamp.sec * 10**9 + e.header.stamp.nanosec
@@ -269,20 +332,30 @@ def replay(session: str, models: str, sensor_topic: str = "/biotac/left") -> dic
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``mfm replay SESSION.mcap [--models FILE]``: the estimator over a recorded session."""
-    import argparse
+    """``mfm replay SESSION.mcap [--models FILE]``: the estimator over a recorded session.
 
-    ap = argparse.ArgumentParser(prog="mfm replay", description=main.__doc__)
+    Exit status: 0 done; 1 the session holds no frame; 2 a file refused (missing, damaged, not
+    a model, a model that differs from what its stage wrote)."""
+    import argparse
+    import os
+
+    ap = argparse.ArgumentParser(prog="mfm replay", description=main.__doc__.splitlines()[0])
     ap.add_argument("session", help="a tactile session MCAP (docs/raw-logs.md)")
     ap.add_argument("--models", default="artifacts/tactile.mve@ch3/models/fold-1.safetensors",
                     help="a tactile.mve (or tactile.cnn) fold's safetensors")
     ap.add_argument("--topic", default="/biotac/left")
+    ap.add_argument("--allow-damaged", action="store_true",
+                    help="replay the complete part of a cut or partly corrupt log")
     args = ap.parse_args(argv)
     for path, what in ((args.session, "session"), (args.models, "models")):
-        if not __import__("os").path.exists(path):
+        if not os.path.isfile(path):
             print(f"mfm replay: {what} file {path} not found", file=sys.stderr)
             return 2
-    res = replay(args.session, args.models, args.topic)
+    try:
+        res = replay(args.session, args.models, args.topic, args.allow_damaged)
+    except ReplayError as e:
+        print(f"mfm replay: {e}", file=sys.stderr)
+        return 2
     return 0 if res["frames"] else 1
 
 
