@@ -64,7 +64,10 @@ def force_benchmark(ctx) -> None:
         except CheckpointError as e:
             raise MFMError(f"tactile.force_benchmark@{P}: {e}") from None
     else:
-        note = (f"no ICRA 2019 checkpoint in {ckpt}: only the retrained variant runs; get "
+        # the param as written (workspace-relative by default), never the absolute path: an
+        # output must not depend on where the workspace lies
+        note = (f"no ICRA 2019 checkpoint in {b['checkpoint']}: only the retrained variant "
+                f"runs; get "
                 f"model.ckpt.index and model.ckpt.data-00000-of-00001 from {source}")
         ctx.log.warning(note)
     tr = ctx.input(f"tactile.trials@{P}")
