@@ -181,3 +181,53 @@ def tiny_ch3(tmp_path_factory) -> Workspace:
     ws.mfm("run", "tactile.record@ch3", "--profile", "paper", "--workers", "2", *TINY_CH3,
            timeout=600)
     return ws
+
+
+CHECKPOINT = SHARED / "reference" / "icra19"
+#: How the smoke workspace is built (a rerun in a copy must say the same to be up to date).
+SMOKE_ARGS = ("--profile", "smoke", "--set", f'tactile.force_benchmark.checkpoint="{CHECKPOINT}"')
+
+
+@pytest.fixture(scope="session")
+def smoke(tmp_path_factory) -> Workspace:
+    """The whole pipeline in the smoke profile, built once per test session (read it, or copy
+    it with :func:`copy_workspace` before changing anything)."""
+    ws = project_workspace(tmp_path_factory.mktemp("smoke") / "ws")
+    ws.mfm("run", *SMOKE_ARGS, "--jobs", "1", timeout=1800)
+    return ws
+
+
+def copy_workspace(ws: Workspace, dest: Path) -> Workspace:
+    """A copy of a workspace in another folder (links kept as links, as `cp -a` does)."""
+    import shutil
+
+    shutil.copytree(ws.root, dest, symlinks=True)
+    w = Workspace.__new__(Workspace)
+    w.root = dest
+    return w
+
+
+def rewrite_mcap(src: Path, dst: Path, edit, drop_topics: tuple[str, ...] = ()) -> None:
+    """Copy an MCAP log through ``edit(topic, time, payload)``, which returns the payload, a
+    (time, payload) pair, or None to drop the message; ``drop_topics`` removes whole channels.
+    Schemas, metadata and encoding stay as they were."""
+    from stages.logs.mcap_io import RawLogWriter
+    from stages.logs.reader import scan_mcap
+
+    scan = scan_mcap(src)
+    topics = {t: s for t, s in scan.all_topics.items() if t not in drop_topics}
+    msgs = sorted((t, i, topic, p) for i, (topic, td) in enumerate(scan.topics.items())
+                  if topic in topics
+                  for t, p in zip(td.log_time.tolist(), td.payloads, strict=True))
+    out = []
+    for t, _i, topic, p in msgs:
+        r = edit(topic, t, p)
+        if r is not None:
+            out.append((topic, *(r if isinstance(r, tuple) else (t, r))))
+    with open(dst, "wb") as f:
+        w = RawLogWriter(f, topics)
+        for name, meta in scan.metadata.items():
+            w.metadata(name, meta)
+        for topic, t, p in out:
+            w.write(topic, t, p)
+        w.finish()

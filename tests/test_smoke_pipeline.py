@@ -3,30 +3,39 @@ it produces checked as a reader would: every cell filled, every figure there and
 HTML self-contained and loading in headless Chromium without console errors."""
 
 import base64
+import json
 import re
 import shutil
 import subprocess
 
 import pytest
-from conftest import SHARED, project_workspace
+from conftest import CHECKPOINT, copy_workspace
 
-CHECKPOINT = SHARED / "reference" / "icra19"
 PNG = b"\x89PNG\r\n\x1a\n"
 
 
-@pytest.fixture(scope="module")
-def smoke(tmp_path_factory):
-    ws = project_workspace(tmp_path_factory.mktemp("smoke") / "ws")
-    ws.mfm("run", "--profile", "smoke", "--jobs", "1", "--set",
-           f'tactile.force_benchmark.checkpoint="{CHECKPOINT}"', timeout=1200)
-    return ws
+def _files_naming(root, needle: str) -> list[str]:
+    """Files under ``root`` whose bytes contain ``needle`` (an absolute path)."""
+    hits = []
+    for p in sorted(root.rglob("*")):
+        if p.is_file() and not p.is_symlink() and needle.encode() in p.read_bytes():
+            hits.append(str(p.relative_to(root)))
+    return hits
 
 
-def test_smoke_pipeline_runs_and_verifies(smoke):
+def test_smoke_pipeline_runs_and_verifies_in_a_copy_elsewhere(smoke, tmp_path):
+    """No output may depend on where the workspace lies: none names its folder, and a copy in
+    another folder is up to date there and recomputes byte for byte (`mfm verify`)."""
     ws = smoke
     assert ws.mfm("status").returncode == 0
-    r = ws.mfm("verify", timeout=1200)
-    assert "verify: all outputs identical" in r.stdout
+    where = str(ws.root)
+    assert _files_naming(ws.root / "artifacts" / "cache", where) == []
+    assert where not in json.dumps({n: e["metrics"] for n, e in ws.lock()["stages"].items()})
+    moved = copy_workspace(ws, tmp_path / "elsewhere" / "ws")
+    st = moved.mfm("status")
+    assert "all 23 stages up to date" in st.stdout
+    r = moved.mfm("verify", timeout=1800)
+    assert "verify: all outputs identical" in r.stdout, r.stdout + r.stderr
     lock = ws.lock()
     expected = {"tactile.record@ch2", "tactile.record@ch3", "tactile.hmm@ch2",
                 "tactile.evaluate@ch3", "tactile.force_benchmark@ch3", "dlo.record@post",
@@ -113,3 +122,17 @@ def test_cleat_run_ends_in_a_figure_eight_with_fvt_in_phases_1_and_4(smoke):
     run = read_run(smoke.root / "data_raw" / "dlo" / "cleat" / "fvt-rope.mcap")
     assert len(run["shapes"]) > 10 and run["shapes"][0][1].shape[1] == 3
     assert json.loads(run["meta"]["figure_eight"]) is True
+
+
+def test_without_the_checkpoint_outputs_still_name_no_folder(smoke, tmp_path):
+    """A clone without ../shared: the benchmark runs its retrained variant only and says so,
+    naming the checkpoint folder as the param gives it, never the workspace's location; the
+    copy of that workspace verifies in another folder."""
+    ws = copy_workspace(smoke, tmp_path / "a" / "ws")
+    ws.mfm("run", "--profile", "smoke", timeout=900)   # the default, absent checkpoint
+    m = ws.lock()["stages"]["tactile.force_benchmark@ch3"]["metrics"]
+    assert m["pretrained"] == "missing" and "data_raw/benchmark/icra19" in m["note"]
+    assert _files_naming(ws.root / "artifacts" / "cache", str(ws.root)) == []
+    moved = copy_workspace(ws, tmp_path / "b" / "ws")
+    r = moved.mfm("verify", "tactile.force_benchmark@ch3", "report", timeout=900)
+    assert "ok    tactile.force_benchmark@ch3" in r.stdout and "ok    report" in r.stdout

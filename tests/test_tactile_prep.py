@@ -123,8 +123,26 @@ def test_truncated_file_keeps_the_trials_before_the_cut(session, tmp_path):
             pass
     complete = sorted(t for t, d in spans.items() if d["release"] <= last)
     assert complete and kept_ids(data) == complete
-    assert {e.trial for e in errors} == {t for t, d in spans.items()
-                                         if d["grasp"] <= last and t not in complete}
+    assert {e.trial for e in errors} - {None} == {t for t, d in spans.items()
+                                                  if d["grasp"] <= last and t not in complete}
+    # and the file itself is named as cut (what a trial recorded only after the cut loses)
+    whole = [e for e in errors if e.trial is None]
+    assert len(whole) == 1 and "any trial recorded after it is lost" in whole[0].what
+
+
+def test_file_cut_between_two_records_is_still_a_cut(session, tmp_path):
+    """A cut that lands exactly on a record boundary leaves no partial record: only the
+    missing footer shows it. Every complete trial is kept, and the file is reported."""
+    from mcap.reader import make_reader
+
+    with open(session, "rb") as f:
+        chunks = make_reader(f).get_summary().chunk_indexes
+    c = chunks[len(chunks) // 2]
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(session.read_bytes()[: c.chunk_start_offset + c.chunk_length])
+    data, errors = read(cut)
+    assert errors and any(e.trial is None and "file truncated at byte" in e.what for e in errors)
+    assert kept_ids(data)  # the trials before the cut survive
 
 
 def test_flipped_byte_quarantines_only_the_trials_of_that_chunk(session, tmp_path):
