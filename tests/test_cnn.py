@@ -131,3 +131,107 @@ def test_same_seed_gives_identical_weights():
         train_direction(m, x, y, x[:50], y[:50], TrainConfig(batch_size=64, epochs=2), g)
         blobs.append(save({k: v.numpy() for k, v in sorted(m.state_dict().items())}))
     assert blobs[0] == blobs[1]
+
+
+# -- the frozen mean of MVE phase 2, precision and device (issue 17) ---------------------------
+
+
+def _mve_reference(mean_net, var_net, x, y, cfg, variance_epochs, joint_epochs, generator):
+    """MVE phases 2 and 3 as first written: the frozen mean network rerun on every batch."""
+    from stages.tactile.cnn import iterate_batches, mve_loss
+
+    with torch.no_grad():
+        resid = ((predict(mean_net, x) - y) ** 2).mean(dim=0)
+        var_net.fc.weight.mul_(0.01)
+        var_net.fc.bias.copy_(torch.log(resid.clamp_min(1e-8)))
+    losses = []
+    for phase, epochs in (("variance", variance_epochs), ("joint", joint_epochs)):
+        joint = phase == "joint"
+        params = list(var_net.parameters()) + (list(mean_net.parameters()) if joint else [])
+        opt = torch.optim.Adam(params, lr=cfg.lr * (0.1 if joint else 1.0),
+                               weight_decay=cfg.weight_decay)
+        for _ in range(epochs):
+            var_net.train()
+            mean_net.train(joint)
+            for idx in iterate_batches(len(x), cfg.batch_size, generator):
+                if joint:
+                    mean = mean_net(x[idx])
+                else:
+                    with torch.no_grad():
+                        mean = mean_net(x[idx])
+                loss = mve_loss(mean, var_net(x[idx]), y[idx], 0.5 if joint else 0.0)
+                opt.zero_grad(set_to_none=True)
+                loss.backward()
+                opt.step()
+                losses.append(loss.item())
+    return losses, {k: v.clone() for k, v in var_net.state_dict().items()}
+
+
+def test_frozen_mean_computed_once_gives_the_same_bits_as_rerunning_it():
+    """Phase 2 reads the frozen mean network's outputs instead of rerunning it per batch: the
+    same losses and weights to the bit, including the short last batch of an epoch (whose
+    kernels differ from a full batch's)."""
+    from stages.tactile.cnn import FrozenOutputs
+
+    rng = np.random.default_rng(3)
+    angles = rng.uniform(0, 2 * np.pi, 600)        # 600 = 2 x 256 + 88: a short last batch
+    x, y = field_images(angles, rng), torch.from_numpy(direction_targets(angles))
+    runs = []
+    for fn in (train_mve, _mve_reference):
+        g = setup(7)
+        mean_net, var_net = TactileCNN(), TactileCNN(head="variance")
+        mean_net.scale.fill_(float(x.std()))
+        var_net.scale.copy_(mean_net.scale)
+        out = fn(mean_net, var_net, x, y, TrainConfig(batch_size=256), 2, 1, g)
+        if fn is train_mve:
+            out = (out, {k: v.clone() for k, v in var_net.state_dict().items()})
+        runs.append(out)
+    (la, wa), (lb, wb) = runs
+    assert la == lb
+    assert all(torch.equal(wa[k], wb[k]) for k in wa)
+    net = TactileCNN().eval()
+    frozen = FrozenOutputs(net, x)
+    for idx in (torch.arange(256), torch.arange(600)[-88:], torch.tensor([5, 3, 599])):
+        with torch.no_grad():
+            assert torch.equal(frozen[idx], net(x[idx]))
+
+
+def test_precision_refuses_bf16_without_native_support(monkeypatch):
+    from stages.tactile import cnn
+
+    monkeypatch.setattr(cnn, "bf16_unsupported", lambda: "this CPU has neither AMX nor AVX")
+    with pytest.raises(ValueError, match='precision "bf16": this CPU has neither AMX'):
+        cnn.check_precision("bf16")
+    cnn.check_precision("fp32")
+    with pytest.raises(ValueError, match="expected one of fp32, bf16"):
+        cnn.check_precision("fp16")
+
+
+@pytest.mark.skipif(__import__("stages.tactile.cnn", fromlist=["x"]).bf16_unsupported()
+                    is not None, reason="this CPU has no native bf16 (AMX or AVX-512 BF16)")
+def test_bf16_training_runs_in_bf16_and_learns_like_fp32():
+    rng = np.random.default_rng(0)
+    angles = rng.uniform(0, 2 * np.pi, 1024)
+    x, y = field_images(angles, rng), torch.from_numpy(direction_targets(angles))
+    errs = {}
+    for precision in ("fp32", "bf16"):
+        g = setup(1)
+        net = TactileCNN()
+        net.scale.fill_(float(x.std()))
+        losses, _ = train_direction(net, x[:768], y[:768], x[768:], y[768:],
+                                    TrainConfig(lr=1e-3, epochs=4, precision=precision), g)
+        err = np.abs(angle_error_deg(to_angle(predict(net, x[768:]).numpy()), angles[768:]))
+        errs[precision] = (losses, float(np.median(err)))
+    assert errs["fp32"][0] != errs["bf16"][0]          # autocast did change the arithmetic
+    assert errs["bf16"][1] < 10 and abs(errs["bf16"][1] - errs["fp32"][1]) < 3
+
+
+def test_device_auto_is_the_cpu_without_cuda(monkeypatch):
+    from stages.tactile.cnn import resolve_device
+
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    assert resolve_device("auto") == "cpu" and resolve_device("cpu") == "cpu"
+    with pytest.raises(ValueError, match="no CUDA device"):
+        resolve_device("cuda")
+    with pytest.raises(ValueError, match='expected "auto", "cpu" or "cuda"'):
+        resolve_device("tpu")

@@ -8,6 +8,7 @@ framework; everything a real robot needs to load the weights and run them is her
 
 from __future__ import annotations
 
+import contextlib
 import math
 from dataclasses import dataclass
 
@@ -23,6 +24,66 @@ class TrainConfig:
     weight_decay: float = 1e-3
     batch_size: int = 256
     epochs: int = 15
+    precision: str = "fp32"   # "fp32" (reproducible) or "bf16" (autocast; native bf16 CPUs)
+
+
+# -- precision and device ---------------------------------------------------------------------
+
+PRECISIONS = ("fp32", "bf16")
+BF16_FLAGS = ("amx_bf16", "avx512_bf16")
+
+
+def bf16_unsupported() -> str | None:
+    """Why bf16 training would not run natively on this CPU, or None when it would (the CPU
+    has AMX or AVX-512 BF16; elsewhere autocast emulates bf16 and is slower than fp32)."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            flags = next((ln.split(":", 1)[1].split() for ln in f if ln.startswith("flags")), [])
+    except OSError:
+        flags = []
+    if any(fl in flags for fl in BF16_FLAGS):
+        return None
+    if not flags and torch.ops.mkldnn._is_mkldnn_bf16_supported():
+        return None
+    return ("this CPU has neither AMX nor AVX-512 BF16 (no native bf16: autocast would emulate "
+            "it, slower than fp32)")
+
+
+def check_precision(precision: str) -> None:
+    """ValueError unless ``precision`` can run here."""
+    if precision not in PRECISIONS:
+        raise ValueError(f"precision {precision!r}: expected one of {', '.join(PRECISIONS)}")
+    if precision == "bf16":
+        why = bf16_unsupported()
+        if why:
+            raise ValueError(f"precision \"bf16\": {why}; use \"fp32\"")
+
+
+def autocast(precision: str, device: str = "cpu"):
+    """The context the forward passes and losses of training run in: nothing for fp32, bf16
+    autocast for bf16 (weights, gradients and Adam's state stay fp32)."""
+    if precision == "fp32":
+        return contextlib.nullcontext()
+    return torch.autocast(device_type=torch.device(device).type, dtype=torch.bfloat16)
+
+
+def resolve_device(device: str) -> str:
+    """"cpu", "cuda" (an error without one) or "auto" (CUDA when present, else the CPU). On
+    CUDA the deterministic settings are on: cuDNN's benchmark off, deterministic algorithms
+    (set by the stage context), and the cuBLAS workspace that determinism needs."""
+    if device == "auto":
+        device = "cuda" if torch.cuda.is_available() else "cpu"
+    if device not in ("cpu", "cuda"):
+        raise ValueError(f"device {device!r}: expected \"auto\", \"cpu\" or \"cuda\"")
+    if device == "cuda":
+        import os
+
+        if not torch.cuda.is_available():
+            raise ValueError("device \"cuda\": torch sees no CUDA device here")
+        os.environ.setdefault("CUBLAS_WORKSPACE_CONFIG", ":4096:8")
+        torch.backends.cudnn.benchmark = False
+        torch.backends.cudnn.deterministic = True
+    return device
 
 
 # -- the network ---------------------------------------------------------------------------------
@@ -118,13 +179,45 @@ def train_direction(model: TactileCNN, x: torch.Tensor, y: torch.Tensor, x_test:
     for _ in range(cfg.epochs):
         model.train()
         for idx in iterate_batches(len(x), cfg.batch_size, generator):
-            loss = mse_loss(model(x[idx]), y[idx])
+            with autocast(cfg.precision, x.device.type):
+                out = model(x[idx])
+            loss = mse_loss(out.float(), y[idx])
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
             batch_mse.append(loss.item())
         test_mse.append(float(mse_loss(predict(model, x_test), y_test)))
     return batch_mse, test_mse
+
+
+class FrozenOutputs:
+    """A frozen (eval-mode) network's outputs on fixed images, looked up by index batch.
+
+    Computed once per batch size the epoch loop uses, each image inside a batch of exactly that
+    size (the last one padded with other images): the CPU kernels, and with them the last bits,
+    depend on the batch size but not on the other images of the batch, so ``frozen[idx]``
+    equals ``net(x[idx])`` bit for bit at a fraction of the cost."""
+
+    def __init__(self, net: nn.Module, x: torch.Tensor):
+        self.net, self.x = net, x
+        self.by_size: dict[int, torch.Tensor] = {}
+
+    @torch.no_grad()
+    def _at(self, size: int) -> torch.Tensor:
+        self.net.eval()
+        out = []
+        for i in range(0, len(self.x), size):
+            chunk = self.x[i: i + size]
+            if len(chunk) < size:
+                chunk = torch.cat([chunk, self.x[: size - len(chunk)]])
+            out.append(self.net(chunk)[: min(size, len(self.x) - i)])
+        return torch.cat(out)
+
+    def __getitem__(self, idx: torch.Tensor) -> torch.Tensor:
+        n = len(idx)
+        if n not in self.by_size:
+            self.by_size[n] = self._at(n)
+        return self.by_size[n][idx]
 
 
 def train_mve(mean_net: TactileCNN, var_net: TactileCNN, x: torch.Tensor, y: torch.Tensor,
@@ -136,6 +229,7 @@ def train_mve(mean_net: TactileCNN, var_net: TactileCNN, x: torch.Tensor, y: tor
     of the learning rate and with the beta-NLL weighting (plain joint NLL lets the 1/var factor
     of the most certain samples pull the mean network off, which then inflates every variance).
     The variance output's bias starts at log(MSE) of the trained mean (Sluijterman et al.)."""
+    frozen = FrozenOutputs(mean_net, x)  # phase 2's mean: computed once, not every epoch
     with torch.no_grad():
         resid = ((predict(mean_net, x) - y) ** 2).mean(dim=0)
         var_net.fc.weight.mul_(0.01)
@@ -150,12 +244,10 @@ def train_mve(mean_net: TactileCNN, var_net: TactileCNN, x: torch.Tensor, y: tor
             var_net.train()
             mean_net.train(phase == "joint")
             for idx in iterate_batches(len(x), cfg.batch_size, generator):
-                if phase == "joint":
-                    mean = mean_net(x[idx])
-                else:
-                    with torch.no_grad():
-                        mean = mean_net(x[idx])
-                loss = mve_loss(mean, var_net(x[idx]), y[idx], joint_beta if joint else 0.0)
+                with autocast(cfg.precision, x.device.type):
+                    mean = mean_net(x[idx]) if joint else frozen[idx]
+                    var = var_net(x[idx])
+                loss = mve_loss(mean.float(), var.float(), y[idx], joint_beta if joint else 0.0)
                 opt.zero_grad(set_to_none=True)
                 loss.backward()
                 opt.step()

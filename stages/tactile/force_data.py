@@ -91,10 +91,12 @@ def weighted_loss(pred, force, normal):
 
 
 def train(model, data: dict[str, np.ndarray], epochs: int, batch: int, lr: float,
-          generator) -> list[float]:
-    """Adam on the weighted loss over shuffled batches; returns the loss per epoch."""
+          generator, precision: str = "fp32") -> list[float]:
+    """Adam on the weighted loss over shuffled batches; returns the loss per epoch.
+    ``precision`` "bf16" runs the forward pass under bf16 autocast (stages.tactile.cnn)."""
     import torch
 
+    from stages.tactile.cnn import autocast
     from stages.tactile.force_net import voxelise
 
     el, cp = voxelise(data["tared"])
@@ -108,7 +110,9 @@ def train(model, data: dict[str, np.ndarray], epochs: int, batch: int, lr: float
         total = 0.0
         for i in range(0, len(f), batch):
             idx = order[i: i + batch]
-            loss = weighted_loss(model(el[idx], cp[idx]), f[idx], nrm[idx])
+            with autocast(precision):
+                out = model(el[idx], cp[idx])
+            loss = weighted_loss(out.float(), f[idx], nrm[idx])
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()

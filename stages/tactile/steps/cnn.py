@@ -56,20 +56,44 @@ def train_fold(job: dict) -> dict:
     """Worker: train and test one fold's direction CNN."""
     import numpy as np
 
-    from stages.tactile.cnn import TactileCNN, TrainConfig, predict, train_direction
+    from stages.tactile.cnn import (
+        TactileCNN,
+        TrainConfig,
+        predict,
+        resolve_device,
+        train_direction,
+    )
 
     torch, g = torch_setup(job["threads"], job["seed"])
+    dev = resolve_device(job["device"])  # in this worker too: CUDA's deterministic settings
     x, y, rows = load_images(job["images"], job["channels"], job["sensor"])
     test = rows["fold"] == job["fold"]
-    xt, yt = torch.from_numpy(x[~test]), torch.from_numpy(y[~test])
-    xv, yv = torch.from_numpy(x[test]), torch.from_numpy(y[test])
+    xt, yt = torch.from_numpy(x[~test]).to(dev), torch.from_numpy(y[~test]).to(dev)
+    xv, yv = torch.from_numpy(x[test]).to(dev), torch.from_numpy(y[test]).to(dev)
     model = TactileCNN(in_channels=x.shape[1], head="direction")
     model.scale.fill_(float(xt.std()) or 1.0)
+    model.to(dev)
     batch_mse, test_mse = train_direction(model, xt, yt, xv, yv, TrainConfig(**job["train"]), g)
-    pred = predict(model, xv).numpy()
+    pred = predict(model, xv).cpu().numpy()
+    model.cpu()
     return {"state": {k: v.detach().numpy().copy() for k, v in model.state_dict().items()},
             "batch_mse": batch_mse, "test_mse": test_mse, "pred": pred,
             "test_rows": np.nonzero(test)[0]}
+
+
+def training_setup(ctx, c: dict) -> tuple[dict, str]:
+    """(TrainConfig fields, device) from the tactile.cnn params, or an MFMError saying why
+    the precision or the device cannot run here."""
+    from pipeline import MFMError
+    from stages.tactile.cnn import check_precision, resolve_device
+
+    try:
+        check_precision(c["precision"])
+        device = resolve_device(c["device"])
+    except ValueError as e:
+        raise MFMError(f"{ctx.name}: tactile.cnn.{e}") from None
+    train = {k: c[k] for k in ("lr", "weight_decay", "batch_size", "epochs", "precision")}
+    return train, device
 
 
 def save_weights(path, state: dict) -> None:
@@ -92,10 +116,10 @@ def cnn(ctx) -> None:
     c = ctx.params.table("tactile.cnn")
     images = ctx.input(f"tactile.images@{ctx.item}")
     folds = sorted(set(read_table(images / "index.parquet")["fold"].tolist()))
-    train = {k: c[k] for k in ("lr", "weight_decay", "batch_size", "epochs")}
+    train, device = training_setup(ctx, c)
     jobs = [{"images": images, "fold": f, "channels": c["channels"], "sensor": c["sensor"],
-             "train": train, "threads": ctx.threads, "seed": ctx.seed(f"fold-{f}") % 2**31}
-            for f in folds]
+             "train": train, "threads": ctx.threads, "seed": ctx.seed(f"fold-{f}") % 2**31,
+             "device": device} for f in folds]
     results = ctx.map(train_fold, jobs, desc=f"tactile.cnn@{ctx.item} folds")
     _, rows = image_rows(images, c["channels"], c["sensor"])
     (ctx.out / "models").mkdir()
@@ -118,5 +142,6 @@ def cnn(ctx) -> None:
         "session_file": rows["session_file"][order], "step": rows["step"][order],
         "label_angle": rows["label_angle"][order], "sin": est[:, 0], "cos": est[:, 1]})
     ctx.metrics({"folds": len(folds), "test_mse_final": [r["test_mse"][-1] for r in results],
+                 "precision": c["precision"], "device": device,
                  "iterations_per_fold": len(results[0]["batch_mse"]),
                  "images": int(len(rows["fold"]))})

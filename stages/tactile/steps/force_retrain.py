@@ -20,17 +20,23 @@ def force_retrain(ctx) -> None:
     import numpy as np
     from safetensors.numpy import save_file
 
+    from pipeline import MFMError
+    from stages.tactile.cnn import check_precision
     from stages.tactile.force_data import export_weights, random_weights, simulate, train
     from stages.tactile.force_net import build_model, estimate_forces
     from stages.tactile.steps.io import write_table
 
     p = ctx.params.table("tactile.force_retrain")
+    try:
+        check_precision(p["precision"])
+    except ValueError as e:
+        raise MFMError(f"tactile.force_retrain.{e}") from None
     torch = ctx.torch
     data = simulate(int(p["samples"]), ctx.rng("data").numpy)
     held = simulate(int(p["held_out"]), ctx.rng("held-out").numpy)
     model = build_model(random_weights(ctx.rng("init").numpy))
     losses = train(model, data, int(p["epochs"]), int(p["batch"]), float(p["lr"]),
-                   ctx.rng("batches").torch)
+                   ctx.rng("batches").torch, p["precision"])
     pred = estimate_forces(model, held["tared"])
     cos = (pred * held["force"]).sum(axis=1) / np.maximum(
         np.linalg.norm(pred, axis=1) * np.linalg.norm(held["force"], axis=1), 1e-12)
@@ -45,4 +51,5 @@ def force_retrain(ctx) -> None:
     ctx.metrics({"samples": int(p["samples"]), "epochs": int(p["epochs"]),
                  "held_out_median_angle_deg": float(np.median(err)),
                  "held_out_median_magnitude_error_n": float(np.median(mag)),
+                 "precision": p["precision"],
                  "final_loss": float(losses[-1])})

@@ -23,24 +23,29 @@ def train_fold(job: dict) -> dict:
     import numpy as np
     from safetensors.numpy import load_file
 
-    from stages.tactile.cnn import TactileCNN, TrainConfig, predict, train_mve
+    from stages.tactile.cnn import TactileCNN, TrainConfig, predict, resolve_device, train_mve
     from stages.tactile.steps.cnn import load_images, torch_setup
 
     torch, g = torch_setup(job["threads"], job["seed"])
+    dev = resolve_device(job["device"])  # in this worker too: CUDA's deterministic settings
     x, y, rows = load_images(job["images"], job["channels"], job["sensor"])
     test = rows["fold"] == job["fold"]
-    xt, yt = torch.from_numpy(x[~test]), torch.from_numpy(y[~test])
+    xt, yt = torch.from_numpy(x[~test]).to(dev), torch.from_numpy(y[~test]).to(dev)
     mean_net = TactileCNN(in_channels=x.shape[1], head="direction")
     mean_net.load_state_dict({k: torch.from_numpy(v) for k, v in load_file(job["cnn"]).items()})
     var_net = TactileCNN(in_channels=x.shape[1], head="variance")
     var_net.scale.copy_(mean_net.scale)
+    mean_net.to(dev)
+    var_net.to(dev)
     losses = train_mve(mean_net, var_net, xt, yt, TrainConfig(**job["train"]),
                        job["variance_epochs"], job["joint_epochs"], g)
-    xv = torch.from_numpy(x[test])
+    xv = torch.from_numpy(x[test]).to(dev)
+    mean, var = predict(mean_net, xv).cpu().numpy(), predict(var_net, xv).cpu().numpy()
+    mean_net.cpu()
+    var_net.cpu()
     state = {f"mean.{k}": v.detach().numpy().copy() for k, v in mean_net.state_dict().items()}
     state |= {f"var.{k}": v.detach().numpy().copy() for k, v in var_net.state_dict().items()}
-    return {"state": state, "mean": predict(mean_net, xv).numpy(),
-            "var": predict(var_net, xv).numpy(), "losses": losses,
+    return {"state": state, "mean": mean, "var": var, "losses": losses,
             "test_rows": np.nonzero(test)[0]}
 
 
@@ -51,7 +56,7 @@ def mve(ctx) -> None:
     """Train each fold's variance network on top of its direction CNN."""
     import numpy as np
 
-    from stages.tactile.steps.cnn import image_rows, save_weights
+    from stages.tactile.steps.cnn import image_rows, save_weights, training_setup
     from stages.tactile.steps.io import read_table, write_table
 
     c = ctx.params.table("tactile.cnn")
@@ -59,11 +64,12 @@ def mve(ctx) -> None:
     images = ctx.input(f"tactile.images@{ctx.item}")
     cnn_dir = ctx.input(f"tactile.cnn@{ctx.item}")
     folds = sorted(set(read_table(images / "index.parquet")["fold"].tolist()))
-    train = {k: c[k] for k in ("lr", "weight_decay", "batch_size", "epochs")}
+    train, device = training_setup(ctx, c)
     jobs = [{"images": images, "fold": f, "channels": c["channels"], "sensor": c["sensor"],
              "train": train, "cnn": str(cnn_dir / "models" / f"fold-{f + 1}.safetensors"),
              "variance_epochs": m["variance_epochs"], "joint_epochs": m["joint_epochs"],
-             "threads": ctx.threads, "seed": ctx.seed(f"fold-{f}") % 2**31} for f in folds]
+             "threads": ctx.threads, "seed": ctx.seed(f"fold-{f}") % 2**31,
+             "device": device} for f in folds]
     results = ctx.map(train_fold, jobs, desc=f"tactile.mve@{ctx.item} folds")
     _, rows = image_rows(images, c["channels"], c["sensor"])
     (ctx.out / "models").mkdir()
@@ -80,5 +86,6 @@ def mve(ctx) -> None:
         "fold": [f for f, r in zip(folds, results, strict=True) for _ in r["losses"]],
         "iteration": [i for r in results for i in range(len(r["losses"]))],
         "mve_loss": [v for r in results for v in r["losses"]]})
-    ctx.metrics({"folds": len(folds), "var_sin_median": float(np.median(var[:, 0])),
+    ctx.metrics({"folds": len(folds), "precision": c["precision"], "device": device,
+                 "var_sin_median": float(np.median(var[:, 0])),
                  "var_cos_median": float(np.median(var[:, 1]))})
