@@ -42,14 +42,19 @@ def bench_images() -> dict:
         times.append(time.perf_counter() - t)
     ours = min(times)
     gx, gy = pixel_centres()
-    t = time.perf_counter()
-    ref = CloughTocher2DInterpolator(LAYOUT_XY, values.T, fill_value=0.0, tol=GRADIENT_TOL,
-                                     maxiter=10_000)(gx.ravel(), gy.ravel())
-    scipy_s = time.perf_counter() - t
+    scipy_times = []
+    for _ in range(len(times)):  # the same repeat count as ours, best of both
+        t = time.perf_counter()
+        ref = CloughTocher2DInterpolator(LAYOUT_XY, values.T, fill_value=0.0, tol=GRADIENT_TOL,
+                                         maxiter=10_000)(gx.ravel(), gy.ravel())
+        scipy_times.append(time.perf_counter() - t)
+    scipy_s = min(scipy_times)
     err = float(np.abs(imager(values[:1000]) - ref[:, :1000].T.reshape(1000, 20, 20)).max()
                 / np.abs(ref[:, :1000]).max())
-    return {"frames": n, "ours_s": round(ours, 4), "matrix_build_s": round(build, 4),
-            "scipy_one_call_s": round(scipy_s, 3), "speedup_over_scipy": round(scipy_s / ours, 1),
+    return {"frames": n, "repeats_each": len(times), "ours_best_s": round(ours, 4),
+            "matrix_build_s": round(build, 4),
+            "scipy_one_call_best_s": round(scipy_s, 3),
+            "speedup_over_scipy": round(scipy_s / ours, 1),
             "max_rel_error_vs_scipy": err, "under_1s": ours < 1.0,
             "at_least_10x": scipy_s / ours >= 10}
 
@@ -72,27 +77,28 @@ def bench_reading(folder: Path) -> dict:
     wall = time.perf_counter() - t
     msgs = sum(r[0] for r in res)
     trials = sum(r[1] for r in res)
-    # decoders alone, on one file's BioTac + wrench messages, single process
+    # the two decoders on the same messages (10,000 BioTac and 10,000 wrench), one process
     scan = scan_mcap(files[0], {"/biotac/left", "/object/wrench"})
     from stages.logs.reader import FAST
 
-    n_fast, t_fast = 0, 0.0
-    for td in scan.topics.values():
+    sample = {topic: td.payloads[:10_000] for topic, td in scan.topics.items()}
+    n = sum(len(v) for v in sample.values())
+    t_fast = t_gen = 0.0
+    for topic, payloads in sample.items():
+        schema = scan.topics[topic].schema
         t = time.perf_counter()
-        FAST[td.schema](td.payloads)
+        FAST[schema](payloads)
         t_fast += time.perf_counter() - t
-        n_fast += len(td.payloads)
-    td = scan.topics["/biotac/left"]
-    sample = td.payloads[:20_000]
-    t = time.perf_counter()
-    decode_generic(td.schema, scan.schemas[td.schema], sample)
-    t_gen = time.perf_counter() - t
+        t = time.perf_counter()
+        decode_generic(schema, scan.schemas[schema], payloads)
+        t_gen += time.perf_counter() - t
     return {"files": len(files), "trials": trials, "messages": msgs,
             "read_wall_s": round(wall, 2), "under_60s": wall < 60,
             "messages_per_s_end_to_end": round(msgs / wall),
-            "fast_decode_messages_per_s": round(n_fast / t_fast),
-            "mcap_ros2_decode_messages_per_s": round(len(sample) / t_gen),
-            "fast_over_mcap_ros2": round((n_fast / t_fast) / (len(sample) / t_gen), 1)}
+            "decoded_messages_each": n, "topics": sorted(sample),
+            "fast_decode_messages_per_s": round(n / t_fast),
+            "mcap_ros2_decode_messages_per_s": round(n / t_gen),
+            "fast_over_mcap_ros2": round(t_gen / t_fast, 1)}
 
 
 def main() -> None:
