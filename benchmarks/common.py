@@ -9,8 +9,23 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 
 
+def cpu_model() -> str:
+    """The CPU's model name (/proc/cpuinfo), named beside every absolute time."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    import platform
+
+    return platform.processor() or "unknown"
+
+
 def write_result(name: str, doc: dict) -> None:
-    """Print ``doc`` as JSON and keep it in benchmarks/results/<name>.json."""
+    """Print ``doc`` as JSON and keep it in benchmarks/results/<name>.json (with the CPU)."""
+    doc = {"cpu": cpu_model(), **doc}
     text = json.dumps(doc, indent=1, sort_keys=True) + "\n"
     path = REPO / "benchmarks" / "results" / f"{name}.json"
     path.parent.mkdir(exist_ok=True)
