@@ -82,7 +82,7 @@ def main() -> None:
         lat.append(r.latency_ms)
     lat = np.array(lat[100:])
     write_result("bench_cnn", {
-        "benchmark": "cnn", "cpus": os.cpu_count(), "threads": 1, "cpu": cpu_model(),
+        "benchmark": "cnn", "cpus": os.cpu_count(), "threads": 1,
         "precision": precision, "mve_phase2": mve, "realtime_fastnets_vs_torch": fast,
         "training": {"images": N, "batch": BATCH, "bare_loop_images_per_s": round(ib),
                      "ours_images_per_s": round(io), "ours_over_bare": round(io / ib, 3),
@@ -92,12 +92,6 @@ def main() -> None:
                            "p99_under_1ms": float(np.percentile(lat, 99)) < 1.0,
                            "dissertation_ms": 1.8, "sample_period_ms": 10.0},
     })
-
-
-def cpu_model() -> str:
-    from pipeline.lockfile import _cpu_model
-
-    return _cpu_model()
 
 
 def _step_rate(torch, model, x, y, precision: str, steps: int = 30) -> float:

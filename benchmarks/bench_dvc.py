@@ -104,10 +104,8 @@ def main() -> None:
             t_dvc.append(timed([dvc, "status", "-q"], dw, denv))
             t_mfm.append(timed([*mfm, "status", "-q"], mw, env))
     md, mm = statistics.median(t_dvc), statistics.median(t_mfm)
-    from pipeline.lockfile import _cpu_model
-
     write_result("bench_dvc", {
-        "benchmark": "dvc", "cpu": _cpu_model(), "cpus": os.cpu_count(), "dvc": version,
+        "benchmark": "dvc", "cpus": os.cpu_count(), "dvc": version,
         "files": args.files, "megabytes": round(args.files * args.size / 1e6),
         "dvc_status_s": round(md, 3), "mfm_status_s": round(mm, 3),
         "mfm_faster_by": round(md / mm, 1), "at_least_5x": md / mm >= 5})

@@ -69,11 +69,10 @@ def main() -> None:
     ap.add_argument("--epochs", type=int, default=15)
     ap.add_argument("--seed", type=int, default=12345, help="the same for both trainings")
     args = ap.parse_args()
-    from pipeline.lockfile import _cpu_model
     from pipeline.params import load_params
     from stages.tactile.cnn import bf16_unsupported
 
-    out: dict = {"benchmark": "precision_fold", "cpu": _cpu_model(), "cpus": os.cpu_count()}
+    out: dict = {"benchmark": "precision_fold", "cpus": os.cpu_count()}
     why = bf16_unsupported() or _not_paper(args.images)
     if why:
         out["skipped"] = why

@@ -7,20 +7,10 @@ import sys
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
+if str(REPO) not in sys.path:
+    sys.path.insert(0, str(REPO))
 
-
-def cpu_model() -> str:
-    """The CPU's model name (/proc/cpuinfo), named beside every absolute time."""
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    import platform
-
-    return platform.processor() or "unknown"
+from pipeline.lockfile import _cpu_model as cpu_model  # noqa: E402 - the lock's own reading
 
 
 def write_result(name: str, doc: dict) -> None:
