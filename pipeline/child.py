@@ -128,6 +128,7 @@ def child_main(conn: Any, spec: dict[str, Any]) -> None:
     sh = logging.StreamHandler(sys.__stderr__)
     sh.setFormatter(logging.Formatter(f"  [{st.name}] %(message)s"))
     sh.setLevel(logging.WARNING)
+    sh.addFilter(lambda record: not getattr(record, "file_only", False))
     log.addHandler(sh)
     log.info("stage %s key %s profile %s", st.name, spec["key"], spec["profile"])
     ctx = Context(
@@ -154,14 +155,11 @@ def child_main(conn: Any, spec: dict[str, Any]) -> None:
                 f.write("\n")
         result = {"ok": True, "metrics": json.loads(json.dumps(metrics, default=float))}
     except BaseException as e:  # noqa: BLE001 - everything is reported to the parent
-        if isinstance(e, MFMError) or getattr(e, "named_error", False):
-            # a bad input, named by its message: the terminal gets the message (the parent
-            # prints it), the log file the traceback too
-            fh.handle(log.makeRecord(log.name, logging.ERROR, __file__, 0,
-                                     "stage %s failed:\n%s", (st.name, traceback.format_exc()),
-                                     None))
-        else:
-            log.error("stage %s failed:\n%s", st.name, traceback.format_exc())
+        # a bad input named by its message: the terminal gets the message (the parent prints
+        # it), the log file the traceback too
+        named = isinstance(e, MFMError) or getattr(e, "named_error", False)
+        log.error("stage %s failed:\n%s", st.name, traceback.format_exc(),
+                  extra={"file_only": named})
         result = {"ok": False, "error": f"{type(e).__name__}: {e}"}
     finally:
         try:

@@ -92,19 +92,30 @@ class StatCache:
             return
         self.dirty = False
 
-    def _lookup(self, key: str, st: os.stat_result) -> str | None:
+    def entry(self, key: str, st: os.stat_result) -> list[Any] | None:
+        """The cached row for ``key`` if it still describes the file (same inode, mtime and
+        size, hashed after the last write) and may be trusted (always, except rows not
+        rehashed in this process when ``trust`` is False); else None."""
         if not self.trust and key not in self._fresh:
             return None
         e = self.entries.get(key)
-        if e and e[0] == st.st_ino and e[1] == st.st_mtime_ns and e[2] == st.st_size:
-            if st.st_mtime_ns < e[3]:
-                return e[4]
+        if e and e[0] == st.st_ino and e[1] == st.st_mtime_ns and e[2] == st.st_size and (
+                st.st_mtime_ns < e[3]):
+            return e
         return None
 
-    def _store(self, key: str, st: os.stat_result, started_ns: int, digest: str) -> None:
-        self.entries[key] = [st.st_ino, st.st_mtime_ns, st.st_size, started_ns, digest]
+    def put(self, key: str, st: os.stat_result, started_ns: int, *values: Any) -> None:
+        """Cache ``values`` for the file ``key`` as hashed from ``started_ns`` on."""
+        self.entries[key] = [st.st_ino, st.st_mtime_ns, st.st_size, started_ns, *values]
         self._fresh.add(key)
         self.dirty = True
+
+    def _lookup(self, key: str, st: os.stat_result) -> str | None:
+        e = self.entry(key, st)
+        return e[4] if e else None
+
+    def _store(self, key: str, st: os.stat_result, started_ns: int, digest: str) -> None:
+        self.put(key, st, started_ns, digest)
 
     def file(self, path: str | os.PathLike[str]) -> tuple[str, int]:
         """(sha256, size) of one file."""
@@ -315,10 +326,8 @@ class CodeHasher:
         if key in self._memo:
             return self._memo[key]
         st = os.stat(path)
-        e = self.cache.entries.get(key)
-        if (self.cache.trust or key in self.cache._fresh) and e and e[0] == st.st_ino and (
-            e[1] == st.st_mtime_ns and e[2] == st.st_size and st.st_mtime_ns < e[3]
-        ):
+        e = self.cache.entry(key, st)
+        if e is not None:
             info = (e[4], e[5])
         else:
             started = time.time_ns()
@@ -333,9 +342,7 @@ class CodeHasher:
             except SyntaxError:
                 digest, imports = hashlib.sha256(source).hexdigest(), []
             info = (digest, imports)
-            self.cache.entries[key] = [st.st_ino, st.st_mtime_ns, st.st_size, started, *info]
-            self.cache._fresh.add(key)
-            self.cache.dirty = True
+            self.cache.put(key, st, started, *info)
         self._memo[key] = info
         return info
 

@@ -266,15 +266,16 @@ class Engine:
             now = manifest(self.layout.raw, files, self.cache)
             self.outputs_hash.setdefault(st.name, tree_hash(now))
             notes = []
-            changes = raw_changes(entry, now)
+            recorded = _recorded(entry)
+            changes = raw_changes(recorded, now)
             if changes:
                 shown = ", ".join(changes[:3]) + (f" and {len(changes) - 3} more"
                                                   if len(changes) > 3 else "")
                 notes.append(f"raw data differ from what this pipeline recorded ({shown}; "
                              f"kept as given)")
-            elif _recorded(entry) is None:
+            elif recorded is None:
                 notes.append("raw data not recorded by this pipeline (kept as given)")
-            elif _recorded(entry)["key"] != key:
+            elif recorded["key"] != key:
                 notes.append("recorded with other code or params; frozen (--force to re-record)")
             if entry is not None and entry.get("outputs_hash") != self.outputs_hash[st.name] \
                     and not changes:
@@ -640,9 +641,8 @@ def _recorded(entry: dict[str, Any] | None) -> dict[str, Any] | None:
     return None
 
 
-def raw_changes(entry: dict[str, Any] | None, now: dict[str, Any]) -> list[str]:
+def raw_changes(rec: dict[str, Any] | None, now: dict[str, Any]) -> list[str]:
     """How the raw files on disk differ from what the pipeline recorded (for status)."""
-    rec = _recorded(entry)
     if rec is None:
         return []
     old = rec.get("outputs", {})

@@ -5,6 +5,7 @@ import shutil
 
 import numpy as np
 import pytest
+from conftest import rewrite_mcap as rewrite  # edit(topic, time, payload) -> payload | None
 
 from stages.logs import cdr
 from stages.logs.mcap_io import RawLogWriter
@@ -59,23 +60,6 @@ def test_scan_matches_the_mcap_library_message_for_message(session):
 
 
 # -- bad inputs -----------------------------------------------------------------------------------
-
-
-def rewrite(src, dst, edit):
-    """Copy a session log through ``edit(topic, time, payload) -> payload | None`` (None
-    drops the message); schemas, metadata and encoding stay as they were."""
-    scan = scan_mcap(src)
-    msgs = sorted((t, i, topic, p) for i, (topic, td) in enumerate(scan.topics.items())
-                  for t, p in zip(td.log_time.tolist(), td.payloads, strict=True))
-    with open(dst, "wb") as f:
-        w = RawLogWriter(f, {t: TOPICS[t] for t in scan.topics})
-        for name, meta in scan.metadata.items():
-            w.metadata(name, meta)
-        for t, _, topic, p in msgs:
-            out = edit(topic, t, p)
-            if out is not None:
-                w.write(topic, t, out)
-        w.finish()
 
 
 def events_of(path):

@@ -45,9 +45,10 @@ def read_run(path: Path) -> dict:
 
     Checked, each failure a :class:`LogError` naming the file, topic and time: the file is
     complete (a footer, no corrupt chunk), the control topic has its type and fixed layout,
-    header stamps and log times strictly increase, every value is finite, the run metadata
-    names the controller, and a run of several phases has /dlo/phase with a start and an end
-    for each, in order, and control messages only of those phases."""
+    header stamps and log times strictly increase, every value is finite except where NaN means
+    "does not apply" (ALWAYS_FINITE, ACTIVE_FINITE), the run metadata names the controller,
+    and a run of several phases has /dlo/phase with a start and an end for each, in order, and
+    control messages only of those phases."""
     path = Path(path)
     scan = scan_mcap(path, {CONTROL, PHASE, SHAPE})
     _whole(scan)
@@ -85,7 +86,7 @@ def read_run(path: Path) -> dict:
         events = [(since_t0(m), m.phase, m.event)
                   for m in decode_generic(p.schema, scan.schemas[p.schema], p.payloads)]
     if len(phases) > 1:
-        _check_phases(path, phases, events, data, t0)
+        _check_phases(path, phases, events, data)
     shapes = []
     if SHAPE in scan.topics:      # simulated runs only: the DLO's centreline (world frame)
         sh = scan.topics[SHAPE]
@@ -124,7 +125,7 @@ def _check_finite(path: Path, data: dict, controller: str | None) -> None:
                            time_ns=int(data["stamp"][i]))
 
 
-def _check_phases(path: Path, phases: list[str], events: list, data: dict, t0: int) -> None:
+def _check_phases(path: Path, phases: list[str], events: list, data: dict) -> None:
     """A multi-phase run (the cleat): every phase starts and ends once, in order."""
     if not events:
         raise LogError(path, f"no {PHASE} markers (mfm_msgs/msg/PhaseEvent), but the run's "

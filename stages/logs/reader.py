@@ -64,14 +64,18 @@ class McapScan:
     all_topics: dict[str, str] = field(default_factory=dict)  # every channel: topic -> schema
     truncated_offset: int | None = None     # byte offset of the cut (or of the missing footer)
 
+    def cut(self) -> str | None:
+        """Where the file is cut short, or None when it ends in a footer."""
+        if self.truncated_at_ns is None:
+            return None
+        after = (f"after the message at t={self.truncated_at_ns / 1e9:.3f} s"
+                 if self.truncated_at_ns else "before any message")
+        return (f"file truncated at byte {self.truncated_offset} ({after}; expected a complete "
+                f"MCAP ending in a footer)")
+
     def damage(self) -> str | None:
         """What is wrong with the file as a whole (a cut, corrupt chunks), or None."""
-        parts = []
-        if self.truncated_at_ns is not None:
-            after = (f"after the message at t={self.truncated_at_ns / 1e9:.3f} s"
-                     if self.truncated_at_ns else "before any message")
-            parts.append(f"file truncated at byte {self.truncated_offset} ({after}; expected a "
-                         f"complete MCAP ending in a footer)")
+        parts = [self.cut()] if self.cut() else []
         for t0, t1, why in self.damaged:
             parts.append(f"{why} between t={t0 / 1e9:.3f} and {t1 / 1e9:.3f} s")
         return "; ".join(parts) or None

@@ -208,8 +208,8 @@ def read_session(path: str | Path, ingest: Ingest, limits: Limits) -> tuple[
                                     time_ns=scan.truncated_at_ns)
     lost_spans: list[LogError] = []
     if scan.truncated_at_ns is not None:  # whatever was recorded after the cut is lost
-        lost_spans.append(LogError(path, f"{scan.damage().split(';')[0]}: any trial recorded "
-                                         f"after it is lost", time_ns=scan.truncated_at_ns))
+        lost_spans.append(LogError(path, f"{scan.cut()}: any trial recorded after it is lost",
+                                   time_ns=scan.truncated_at_ns))
     for t0, t1, why in scan.damaged:
         for tid, (a, b) in spans.items():
             if a <= t1 and t0 <= b and tid not in bad:

@@ -144,24 +144,27 @@ def analysis(ctx) -> None:
     quarantine = a["on_bad_run"] == "quarantine"
     quarantined: list[dict] = []   # {run, reason}: no path (an output must not hold one)
 
-    def bad(name: str, reason: str) -> None:
+    def bad(name: str, message: str, what: str) -> None:
+        """A bad run: fail with ``message`` (which names the file), or quarantine it with
+        ``what`` alone (no path)."""
         if not quarantine:
-            raise MFMError(f"dlo.analysis: {reason} (set dlo.analysis.on_bad_run = "
+            raise MFMError(f"dlo.analysis: {message} (set dlo.analysis.on_bad_run = "
                            f"\"quarantine\" to leave this run out of Table 4.1 instead)")
-        ctx.log.warning("quarantined %s: %s", name, reason)
-        quarantined.append({"run": name, "reason": reason.split(": ", 1)[-1]})
+        ctx.log.warning("quarantined %s: %s", name, message)
+        quarantined.append({"run": name, "reason": what})
 
     runs = {}
     for name in expected:
         path = folder / f"{name}.mcap"
         if not path.exists():
-            bad(name, f"{path}: missing (dlo.post.controllers x dlo.post.dlos expect "
-                      f"{', '.join(r + '.mcap' for r in expected)})")
+            what = (f"missing (dlo.post.controllers x dlo.post.dlos expect "
+                    f"{', '.join(r + '.mcap' for r in expected)})")
+            bad(name, f"{path}: {what}", what)
             continue
         try:
             runs[name] = read_run(path)
         except LogError as e:
-            bad(name, str(e))
+            bad(name, str(e), e.what)
     if not runs:
         raise MFMError(f"dlo.analysis: no usable controller log in {folder} (expected "
                        f"{', '.join(r + '.mcap' for r in expected)})")
