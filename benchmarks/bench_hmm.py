@@ -1,7 +1,8 @@
 """HMM speed: fitting the 12 paper-profile sector models, and streaming window scores.
 
-Targets (issue 5): fitting 12 full-covariance models at least 3x faster than hmmlearn on the
-same data and settings, in the same run; updating all 12 window log-likelihoods for one new
+Targets: fitting 12 full-covariance models at least 5x faster than hmmlearn on the same data
+and settings, in the same run (issue 17; hmmlearn's default log-space implementation, and its
+"scaling" one beside it); updating all 12 window log-likelihoods for one new
 10 ms sample in under 0.2 ms median, against hmmlearn scoring the 25-step window under 12
 models. Data: the paper profile's shape (144 training sequences per sector model, 50 steps,
 40 features), drawn from random correlated 5-state HMMs. Both run on one BLAS thread.
@@ -59,6 +60,11 @@ def main() -> None:
                     implementation="log")
             refs.append(r.fit(x.reshape(-1, D), [T] * N_SEQ))
         t_ref = time.perf_counter() - t
+        t = time.perf_counter()
+        for i, x in enumerate(sets):
+            Ref(K, covariance_type="full", n_iter=ITERS, tol=-np.inf, random_state=i,
+                implementation="scaling").fit(x.reshape(-1, D), [T] * N_SEQ)
+        t_scaling = time.perf_counter() - t
         # streaming: one new sample -> all 12 window log-likelihoods
         scorer = StreamingScorer(ours, 25)
         stream = sets[0][0]
@@ -84,7 +90,9 @@ def main() -> None:
         "fit": {"models": N_MODELS, "sequences_per_model": N_SEQ, "steps": T, "features": D,
                 "states": K, "iterations": ITERS, "ours_s": round(t_ours, 2),
                 "hmmlearn_s": round(t_ref, 2), "speedup": round(t_ref / t_ours, 2),
-                "at_least_3x": t_ref / t_ours >= 3},
+                "at_least_5x": t_ref / t_ours >= 5,
+                "hmmlearn_scaling_s": round(t_scaling, 2),
+                "speedup_vs_scaling": round(t_scaling / t_ours, 2)},
         "streaming": {"ours_update_ms_median": round(float(np.median(ms)), 4),
                       "ours_update_ms_p99": round(float(np.percentile(ms, 99)), 4),
                       "hmmlearn_window_12_models_ms_median": round(float(np.median(rms)), 3),

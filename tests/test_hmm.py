@@ -57,9 +57,10 @@ def test_score_equals_hmmlearn(cov, zeros):
 
 
 @pytest.mark.parametrize("cov", ["full", "diag"])
-def test_one_baum_welch_iteration_equals_hmmlearn(cov):
+@pytest.mark.parametrize("zeros", [False, True])
+def test_one_baum_welch_iteration_equals_hmmlearn(cov, zeros):
     rng = np.random.default_rng(2)
-    h = random_model(cov, rng)
+    h = random_model(cov, rng, zeros)
     seqs = [rng.normal(0, 2, (30, D)) for _ in range(8)]
     r = reference(h)
     with warnings.catch_warnings():
@@ -72,6 +73,40 @@ def test_one_baum_welch_iteration_equals_hmmlearn(cov):
     np.testing.assert_allclose(h.means, r.means_, rtol=1e-6, atol=1e-12)
     ref_cov = r.covars_ if cov == "full" else np.diagonal(r.covars_, axis1=1, axis2=2)
     np.testing.assert_allclose(h.covars, ref_cov, rtol=1e-6, atol=1e-12)
+
+
+def test_scaled_recursions_equal_log_space_and_fall_back_on_underflow():
+    """The E-step's scaled pass against the log-space one; and a frame that only a state the
+    left-to-right model can no longer reach explains (its c_t underflows) goes the log way."""
+    rng = np.random.default_rng(7)
+    h = random_model("full", rng)
+    logb = h.log_emissions(rng.normal(0, 2, (4, 30, D)))
+    scaled, log = h._scaled_pass(logb), h._log_pass(logb)
+    for a, b in zip(scaled, log, strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-12)
+    h = random_model("full", rng, zeros=True)
+    h.transmat = np.triu(h.transmat, 1)
+    h.transmat[-1, -1] = 1.0
+    h.transmat /= h.transmat.sum(axis=1, keepdims=True)
+    logb = rng.normal(size=(2, 6, K))
+    logb[:, 5, -1] = -2000.0  # at step 5 the chain can only be in the last state
+    assert h._scaled_pass(logb) is None
+    gamma, xi, ll = h._log_pass(logb)
+    assert np.isfinite(ll).all() and np.allclose(gamma.sum(axis=2), 1.0)
+
+
+@pytest.mark.parametrize("cov", ["full", "diag"])
+@pytest.mark.parametrize("zeros", [False, True])
+def test_window_scores_equal_hmmlearn_on_each_window(cov, zeros):
+    rng = np.random.default_rng(8)
+    h = random_model(cov, rng, zeros)
+    x = rng.normal(0, 2, (3, 40, D))
+    got = h.window_scores(x, 10)
+    r = reference(h)
+    for i in range(3):
+        for t in (0, 4, 9, 10, 23, 39):
+            s = max(0, t + 1 - 10)
+            assert got[i, t] == pytest.approx(r.score(x[i, s:t + 1]), rel=1e-9)
 
 
 def test_standardisation_keeps_likelihoods_in_data_units():

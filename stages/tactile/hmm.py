@@ -1,8 +1,13 @@
 """Gaussian-emission hidden Markov models, trained with Baum-Welch (Appendix A), in numpy.
 
 Read top to bottom: log-densities of the emissions (A.1), the forward and backward recursions
-in log space batched over all sequences at once (A.5-A.9), the posteriors gamma and xi
-(A.10-A.13), the M-step (A.14-A.17), the EM loop, and a streaming scorer for real time.
+batched over all sequences at once (A.5-A.9), the posteriors gamma and xi (A.10-A.13), the
+M-step (A.14-A.17), the EM loop, and a streaming scorer for real time. Training runs the
+recursions in scaled probability space (one small matrix product per step, Rabiner's scaling
+constants give the likelihood), with the log-space recursions as the fallback for the one case
+scaling cannot represent (a frame that no reachable state explains within e^-745 of the best);
+both agree with hmmlearn (tests/test_hmm.py). On the paper profile's shape this fits 11x faster
+than hmmlearn's default (benchmarks/bench_hmm.py).
 
 Two guards the dissertation's data need (../shared/facts/models.md): features are standardised
 (the log-likelihoods are still reported in the original units: the Jacobian of the scaling is
@@ -19,6 +24,7 @@ import math
 from collections.abc import Sequence
 
 import numpy as np
+from scipy.linalg import solve_triangular
 
 LOG_2PI = math.log(2.0 * math.pi)
 
@@ -85,22 +91,29 @@ class GaussianHMM:
         return -float(np.log(self.scale).sum())
 
     def log_emissions(self, z: np.ndarray) -> np.ndarray:
-        """log N(z_t | mu_k, Sigma_k) for standardised frames z (..., D) -> (..., K)."""
+        """log N(z_t | mu_k, Sigma_k) for standardised frames z (..., D) -> (..., K).
+
+        Full covariances: with Sigma_k = L_k L_k^T, the Mahalanobis term is |L_k^-1 (z - mu_k)|^2
+        = |L_k^-1 z - L_k^-1 mu_k|^2, so all K states are one matrix product of the frames with
+        the stacked L_k^-T (as scikit-learn's mixtures do), not K triangular solves."""
         flat = z.reshape(-1, z.shape[-1])
-        d = flat.shape[1]
-        out = np.empty((len(flat), self.n_states))
-        for k in range(self.n_states):
-            diff = flat - self.means[k]
-            if self.covariance == "full":
-                chol = np.linalg.cholesky(self.covars[k])
-                sol = np.linalg.solve(chol, diff.T)  # triangular system, small D
-                maha = (sol * sol).sum(axis=0)
-                logdet = 2.0 * np.log(np.diag(chol)).sum()
-            else:
-                maha = (diff * diff / self.covars[k]).sum(axis=1)
-                logdet = np.log(self.covars[k]).sum()
-            out[:, k] = -0.5 * (d * LOG_2PI + logdet + maha)
-        return out.reshape(*z.shape[:-1], self.n_states)
+        n, d, k = flat.shape[0], flat.shape[1], self.n_states
+        if self.covariance == "full":
+            chol = np.linalg.cholesky(self.covars)                            # (K, D, D)
+            eye = np.eye(d)
+            prec = np.stack([solve_triangular(c, eye, lower=True, check_finite=False)
+                             for c in chol])                                  # L_k^-1
+            w = prec.transpose(2, 0, 1).reshape(d, k * d)                     # [L_k^-T]_k
+            shift = np.einsum("kij,kj->ki", prec, self.means).reshape(k * d)
+            sol = (flat @ w - shift).reshape(n, k, d)
+            maha = np.einsum("nkd,nkd->nk", sol, sol)
+            logdet = 2.0 * np.log(np.diagonal(chol, axis1=1, axis2=2)).sum(axis=1)
+        else:
+            maha = np.stack([((flat - self.means[s]) ** 2 / self.covars[s]).sum(axis=1)
+                             for s in range(k)], axis=1)
+            logdet = np.log(self.covars).sum(axis=1)
+        out = -0.5 * (d * LOG_2PI + logdet + maha)
+        return out.reshape(*z.shape[:-1], k)
 
     # -- forward-backward (A.5-A.9), batched over N sequences of length T --------------------
     def _forward(self, logb: np.ndarray) -> np.ndarray:
@@ -120,6 +133,55 @@ class GaussianHMM:
                                    axis=2)
         return beta
 
+    def _scaled_pass(self, logb: np.ndarray
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """The same recursions in scaled probability space (Rabiner's scaling): per frame the
+        emissions are divided by their largest value and alpha by its sum c_t, so each step is
+        one small matrix product instead of a log-sum-exp, and xi's sum over all frames is one
+        matrix product. Returns (gamma (N, T, K), sum of xi (K, K), log-likelihood (N,)), or
+        None when a c_t underflows to 0 (a frame no reachable state explains within e^-745 of
+        the best one: possible only with exact zeros in pi or A), for the log-space path."""
+        n, t_max, k = logb.shape
+        top = logb.max(axis=2, keepdims=True)                            # (N, T, 1)
+        b = np.exp(logb - top)
+        a = self.transmat
+        alpha = np.empty_like(b)
+        c = np.empty((n, t_max, 1))
+        with np.errstate(divide="ignore", invalid="ignore"):  # c_t = 0: checked below
+            x = self.startprob * b[:, 0]
+            c[:, 0] = x.sum(axis=1, keepdims=True)
+            alpha[:, 0] = x / c[:, 0]
+            for t in range(1, t_max):
+                x = (alpha[:, t - 1] @ a) * b[:, t]                      # (A.6)
+                c[:, t] = x.sum(axis=1, keepdims=True)
+                alpha[:, t] = x / c[:, t]
+        if not np.all(c > 0):
+            return None
+        bb = np.empty_like(b)                                            # b_t+1 beta_t+1 / c_t+1
+        beta = np.ones((n, k))
+        for t in range(t_max - 1, 0, -1):
+            bb[:, t] = b[:, t] * beta / c[:, t]
+            beta = bb[:, t] @ a.T                                        # (A.8)
+        gamma = np.empty_like(b)
+        gamma[:, :-1] = alpha[:, :-1] * (bb[:, 1:] @ a.T)                # (A.11)
+        gamma[:, -1] = alpha[:, -1]
+        xi = a * (alpha[:, :-1].reshape(-1, k).T @ bb[:, 1:].reshape(-1, k))  # (A.13)
+        loglik = np.log(c[..., 0]).sum(axis=1) + top[..., 0].sum(axis=1)     # (A.7)
+        return gamma, xi, loglik
+
+    def _log_pass(self, logb: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(gamma, sum of xi, log-likelihood) by the log-space recursions (exact zeros)."""
+        log_a = _log(self.transmat)
+        alpha, beta = self._forward(logb), self._backward(logb)
+        loglik = logsumexp(alpha[:, -1], axis=1)                         # (A.7)
+        gamma = np.exp(alpha + beta - loglik[:, None, None])            # (A.11)
+        xi = np.zeros_like(log_a)
+        if logb.shape[1] > 1:
+            xi = np.exp(alpha[:, :-1, :, None] + log_a[None, None]        # (A.13)
+                        + (logb[:, 1:] + beta[:, 1:])[:, :, None, :]
+                        - loglik[:, None, None, None]).sum(axis=(0, 1))
+        return gamma, xi, loglik
+
     # -- the EM step (A.10-A.17) --------------------------------------------------------------
     def _estep(self, batches: list[np.ndarray]) -> tuple[dict, float]:
         """Sufficient statistics over all sequences, and the total log-likelihood."""
@@ -128,26 +190,20 @@ class GaussianHMM:
               "obs": np.zeros((k, d)),
               "obs2": np.zeros((k, d, d)) if self.covariance == "full" else np.zeros((k, d))}
         total = 0.0
-        log_a = _log(self.transmat)
         for z in batches:  # (N, T, D), equal lengths
             logb = self.log_emissions(z)
-            alpha, beta = self._forward(logb), self._backward(logb)
-            loglik = logsumexp(alpha[:, -1], axis=1)                     # (A.7)
+            gamma, xi, loglik = self._scaled_pass(logb) or self._log_pass(logb)
             total += float(loglik.sum())
-            gamma = np.exp(alpha + beta - loglik[:, None, None])        # (A.11)
-            if z.shape[1] > 1:
-                xi = (alpha[:, :-1, :, None] + log_a[None, None]          # (A.13)
-                      + (logb[:, 1:] + beta[:, 1:])[:, :, None, :]
-                      - loglik[:, None, None, None])
-                st["trans"] += np.exp(xi).sum(axis=(0, 1))
+            st["trans"] += xi
             st["start"] += gamma[:, 0].sum(axis=0)
             g = gamma.reshape(-1, k)
             x = z.reshape(-1, d)
             st["post"] += g.sum(axis=0)
             st["obs"] += g.T @ x
-            if self.covariance == "full":
-                for s in range(k):  # one BLAS product per state
-                    st["obs2"][s] += (x * g[:, s:s + 1]).T @ x
+            if self.covariance == "full":  # one BLAS product per state
+                xt = np.ascontiguousarray(x.T)
+                for s in range(k):
+                    st["obs2"][s] += (xt * g[:, s]) @ x
             else:
                 st["obs2"] += g.T @ (x * x)
         return st, total
@@ -241,19 +297,27 @@ class GaussianHMM:
 
     def window_scores(self, sequences: np.ndarray, window: int) -> np.ndarray:
         """For (N, T, D) sequences: the log-likelihood at every step t of the preceding
-        ``window`` frames (fewer at the start), (N, T); what a real-time classifier sees."""
+        ``window`` frames (fewer at the start), (N, T); what a real-time classifier sees.
+
+        Every window still open advances together, one batched recursion step per frame (as
+        StreamingScorer does), in max-shifted probability space: log(exp(alpha - m) A) + m."""
         x = np.asarray(sequences, dtype=np.float64)
         logb = self.log_emissions(self._transform(x))
-        log_a, log_pi = _log(self.transmat), _log(self.startprob)
-        n, t_max, _ = logb.shape
+        a, log_pi = self.transmat, _log(self.startprob)
+        n, t_max, k = logb.shape
+        alpha = np.empty((n, t_max, k))  # alpha[:, s]: the forward variable of the window from s
         out = np.empty((n, t_max))
         jac = self._log_jacobian()
         for t in range(t_max):
             s = max(0, t + 1 - window)
-            alpha = log_pi + logb[:, s]
-            for u in range(s + 1, t + 1):
-                alpha = logsumexp(alpha[:, :, None] + log_a[None], axis=1) + logb[:, u]
-            out[:, t] = logsumexp(alpha, axis=1) + (t + 1 - s) * jac
+            if t > s:
+                live = alpha[:, s:t]
+                top = live.max(axis=2, keepdims=True)
+                top = np.where(np.isfinite(top), top, 0.0)
+                with np.errstate(divide="ignore"):
+                    alpha[:, s:t] = np.log(np.exp(live - top) @ a) + top + logb[:, t, None]
+            alpha[:, t] = log_pi + logb[:, t]
+            out[:, t] = logsumexp(alpha[:, s], axis=1) + (t + 1 - s) * jac
         return out
 
     # -- parameters as plain arrays (for safetensors) ---------------------------------------------
