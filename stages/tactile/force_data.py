@@ -123,23 +123,5 @@ def train(model, data: dict[str, np.ndarray], epochs: int, batch: int, lr: float
 
 
 def export_weights(model) -> dict[str, np.ndarray]:
-    """The trained model's weights back in the checkpoint's TF layout (for build_model)."""
-    out: dict[str, np.ndarray] = {}
-    convs = {"conv_a": "Conv", "conv_b": "Conv_1", "conv2": "Conv_2", "conv3": "Conv_3"}
-    for attr, name in convs.items():
-        m = getattr(model, attr)
-        out[f"{name}/weights"] = m.weight.detach().numpy().transpose(2, 3, 4, 1, 0).copy()
-        out[f"{name}/biases"] = m.bias.detach().numpy().copy()
-    out["Conv_4/weights"] = model.conv4.weight.detach().numpy().transpose(2, 3, 1, 0).copy()
-    out["Conv_4/biases"] = model.conv4.bias.detach().numpy().copy()
-    for attr, name in (("fc1", "fully_connected"), ("fc2", "fully_connected_1"),
-                       ("fc3", "fully_connected_2")):
-        m = getattr(model, attr)
-        out[f"{name}/weights"] = m.weight.detach().numpy().T.copy()
-        out[f"{name}/biases"] = m.bias.detach().numpy().copy()
-    for i, attr in enumerate(["ln_a", "ln_b", "ln2", "ln3", "ln4", "ln5", "ln6"]):
-        name = "LayerNorm" if i == 0 else f"LayerNorm_{i}"
-        ln = getattr(model, attr)
-        out[f"{name}/gamma"] = ln.gamma.detach().numpy().copy()
-        out[f"{name}/beta"] = ln.beta.detach().numpy().copy()
-    return out
+    """The trained model's weights in the checkpoint's TF layout (for build_model)."""
+    return {k: v.detach().numpy().copy() for k, v in model.tf_variables().items()}

@@ -274,71 +274,97 @@ def in_plane_angle(force_bt: np.ndarray, contact_angle: float) -> np.ndarray:
 # -- the network ----------------------------------------------------------------------------------
 
 
+# The grid's axes split into the bits the four stride-2 layers consume: i (16) = i3 i2 i1 i0,
+# j (16) = j3 j2 j1 j0, k (8) = k2 k1 k0. Ordered (i3 j3)(i2 j2 k2)(i1 j1 k1)(i0 j0 k0), the
+# 2 x 2 x 2 patches of the first layer are the innermost 8 voxels, those of the next layer the
+# next 8 cells, and so on: every layer's input is already a (cells, patch x channels) matrix.
+_BLOCKED = (0, 1, 5, 2, 6, 9, 3, 7, 10, 4, 8, 11)
+
+
 def build_model(weights: dict[str, np.ndarray]):
-    """The torch port with the checkpoint's weights (TensorFlow layouts converted)."""
+    """The torch port with the checkpoint's weights, kept in the checkpoint's TF layouts.
+
+    Every convolution has kernel 2 and stride 2, so its patches do not overlap: with the input
+    grid reordered once into nested 2 x 2 x 2 blocks (``_BLOCKED``), each layer is one matrix
+    product of (cells, 8 x channels) with the kernel reshaped to (8 x in, out), whose row order
+    [k1, k2, k3, in] is the TF kernel's own. No convolution and no reshuffle of activations
+    remain (a 3-D convolution on CPU was most of a training step). The merge of the two
+    branches needs no concatenation either: Conv_2's kernel splits into the rows of each branch.
+    Same function as the TensorFlow graph (the reference vectors, tests/test_force_net.py)."""
     import torch
     from torch import nn
 
-    class ChannelLayerNorm(nn.Module):
-        """tf.contrib.layers.layer_norm: normalise over every non-batch axis, then scale and
-        shift per channel (channels are axis 1 here), epsilon 1e-12."""
+    F = torch.nn.functional
 
-        def __init__(self, gamma, beta):
+    def param(a: np.ndarray) -> nn.Parameter:
+        return nn.Parameter(torch.from_numpy(np.ascontiguousarray(a, dtype=np.float32)))
+
+    class Layer(nn.Module):
+        """A conv or dense layer, kernel [k1, k2, (k3,) in, out] or [in, out] as in TF."""
+
+        def __init__(self, name: str):
             super().__init__()
-            self.gamma = nn.Parameter(torch.from_numpy(gamma))
-            self.beta = nn.Parameter(torch.from_numpy(beta))
+            self.name = name
+            self.weight = param(weights[f"{name}/weights"])
+            self.bias = param(weights[f"{name}/biases"])
 
-        def forward(self, x):
-            shape = (1, -1) + (1,) * (x.dim() - 2)
-            normed = torch.nn.functional.layer_norm(x, x.shape[1:], eps=1e-12)
-            return normed * self.gamma.view(shape) + self.beta.view(shape)
+        def forward(self, x, rows: slice | None = None, add=None):
+            """x @ kernel + bias; ``rows``: x holds only these input channels; ``add``: a
+            partial product of the other channels, added instead of the bias."""
+            w = self.weight if rows is None else self.weight[..., rows, :]
+            return torch.addmm(self.bias if add is None else add, x,
+                               w.reshape(x.shape[-1], -1))
 
-    def conv3d(name):
-        k = weights[f"{name}/weights"]  # [k1, k2, k3, in, out]
-        m = nn.Conv3d(k.shape[3], k.shape[4], 2, stride=2)
-        m.weight.data = torch.from_numpy(np.ascontiguousarray(k.transpose(4, 3, 0, 1, 2)))
-        m.bias.data = torch.from_numpy(weights[f"{name}/biases"])
-        return m
+    class LayerNorm(nn.Module):
+        """tf.contrib.layers.layer_norm: normalise each sample over all its values, then
+        scale and shift per channel (the last axis), epsilon 1e-12."""
 
-    def ln(i):
-        name = "LayerNorm" if i == 0 else f"LayerNorm_{i}"
-        return ChannelLayerNorm(weights[f"{name}/gamma"], weights[f"{name}/beta"])
+        def __init__(self, i: int):
+            super().__init__()
+            self.name = "LayerNorm" if i == 0 else f"LayerNorm_{i}"
+            self.gamma = param(weights[f"{self.name}/gamma"])
+            self.beta = param(weights[f"{self.name}/beta"])
 
-    def dense(name):
-        k = weights[f"{name}/weights"]
-        m = nn.Linear(k.shape[0], k.shape[1])
-        m.weight.data = torch.from_numpy(np.ascontiguousarray(k.T))
-        m.bias.data = torch.from_numpy(weights[f"{name}/biases"])
-        return m
+        def forward(self, x):  # (n, cells, channels) or (n, channels)
+            shape = x.shape[1:]
+            return torch.relu_(F.layer_norm(x, shape, self.gamma.expand(shape),
+                                            self.beta.expand(shape), eps=1e-12))
 
     class ForceNet(nn.Module):
         def __init__(self):
             super().__init__()
-            self.conv_a, self.ln_a = conv3d("Conv"), ln(0)
-            self.conv_b, self.ln_b = conv3d("Conv_1"), ln(1)
-            self.conv2, self.ln2 = conv3d("Conv_2"), ln(2)
-            self.conv3, self.ln3 = conv3d("Conv_3"), ln(3)
-            k = weights["Conv_4/weights"]  # [k1, k2, in, out]
-            self.conv4 = nn.Conv2d(k.shape[2], k.shape[3], 2, stride=2)
-            self.conv4.weight.data = torch.from_numpy(np.ascontiguousarray(
-                k.transpose(3, 2, 0, 1)))
-            self.conv4.bias.data = torch.from_numpy(weights["Conv_4/biases"])
-            self.ln4 = ln(4)
-            self.fc1, self.ln5 = dense("fully_connected"), ln(5)
-            self.fc2, self.ln6 = dense("fully_connected_1"), ln(6)
-            self.fc3 = dense("fully_connected_2")
+            self.layers = nn.ModuleList(Layer(n) for n in (
+                "Conv", "Conv_1", "Conv_2", "Conv_3", "Conv_4", "fully_connected",
+                "fully_connected_1", "fully_connected_2"))
+            self.norms = nn.ModuleList(LayerNorm(i) for i in range(7))
+
+        def tf_variables(self) -> dict:
+            """The parameters under the checkpoint's variable names and layouts."""
+            out = {f"{m.name}/weights": m.weight for m in self.layers}
+            out.update({f"{m.name}/biases": m.bias for m in self.layers})
+            out.update({f"{m.name}/gamma": m.gamma for m in self.norms})
+            out.update({f"{m.name}/beta": m.beta for m in self.norms})
+            return out
 
         def forward(self, electrodes, contact):
             """(n, 16, 16, 8) grids -> (n, 3) force in newtons, BioTac frame."""
-            a = torch.relu(self.ln_a(self.conv_a(electrodes[:, None])))
-            b = torch.relu(self.ln_b(self.conv_b(contact[:, None])))
-            x = torch.cat([a, b], dim=1)
-            x = torch.relu(self.ln2(self.conv2(x)))
-            x = torch.relu(self.ln3(self.conv3(x)))      # (n, 64, 2, 2, 1)
-            x = torch.relu(self.ln4(self.conv4(x[..., 0])))
-            x = torch.relu(self.ln5(self.fc1(x.flatten(1))))
-            x = torch.relu(self.ln6(self.fc2(x)))
-            return self.fc3(x)
+            n = len(electrodes)
+            conv_a, conv_b, conv2, conv3, conv4, fc1, fc2, fc3 = self.layers
+            ln_a, ln_b, ln2, ln3, ln4, ln5, ln6 = self.norms
+
+            def blocked(grid):  # (n, 16, 16, 8) -> (n x 256 cells, 8 voxels of a patch)
+                return grid.reshape(n, *(2,) * 11).permute(_BLOCKED).reshape(n * 256, 8)
+
+            a = ln_a(conv_a(blocked(electrodes)).view(n, 256, -1))   # (n, 8 x 8 x 4, 64)
+            b = ln_b(conv_b(blocked(contact)).view(n, 256, -1))
+            ca = a.shape[-1]
+            x = conv2(b.reshape(n * 32, -1), slice(ca, None),        # merge: Conv_2 on A ++ B
+                      conv2(a.reshape(n * 32, -1), slice(0, ca)))
+            x = ln2(x.view(n, 32, -1))                                # (n, 4 x 4 x 2, 64)
+            x = ln3(conv3(x.reshape(n * 4, -1)).view(n, 4, -1))       # (n, 2 x 2 x 1, 64)
+            x = ln4(conv4(x.reshape(n, -1)))                          # (n, 128)
+            x = ln6(fc2(ln5(fc1(x))))
+            return fc3(x)
 
     return ForceNet().eval()
 
