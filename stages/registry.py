@@ -20,6 +20,7 @@ import stages.tactile.steps.hmm  # noqa: F401
 import stages.tactile.steps.hmm_features  # noqa: F401
 import stages.tactile.steps.images  # noqa: F401
 import stages.tactile.steps.labels  # noqa: F401
+import stages.tactile.steps.linear  # noqa: F401
 import stages.tactile.steps.mve  # noqa: F401
 import stages.tactile.steps.trials  # noqa: F401
 import stages.tactile.steps.undersample  # noqa: F401

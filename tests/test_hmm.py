@@ -185,3 +185,35 @@ def test_sectors_and_beta_rule():
     assert res[0]["accuracy"] == pytest.approx(0.5) and res[0]["decided_fraction"] == 1.0
     assert res[1]["latency_s_median"] == pytest.approx(0.15)
     assert res[2]["decided_fraction"] == 0.0 and math.isnan(res[2]["accuracy"])
+
+
+def test_beta_rule_on_trials_of_different_lengths():
+    """Steps after a trial's end (NaN) never decide; a trial decides only before its end."""
+    ll = np.full((2, 3, 30), np.nan)
+    ll[:, :, :20] = 0.0
+    ll[0, 1, :20] = 10.0 * np.arange(1, 21)      # trial 0: model 1 leads 10 per step
+    ll[1, :, 20:] = 0.0
+    ll[1, 2, :] = 10.0 * np.arange(1, 31)        # trial 1 lasts 30 steps: model 2 leads
+    res = beta_rule(ll, np.array([1, 0]), [50.0, 250.0])
+    assert res[0]["decided_fraction"] == 1.0 and res[0]["accuracy"] == pytest.approx(0.5)
+    assert res[0]["correct_fraction"] == pytest.approx(0.5)
+    assert res[0]["latency_s_median"] == pytest.approx(0.05)
+    # 250 is reached at step 25: only by the trial that is still running then
+    assert res[1]["decided_fraction"] == 0.5 and res[1]["accuracy"] == 0.0
+    assert res[1]["latency_s_median"] == pytest.approx(0.25)
+
+
+def test_window_logliks_respect_each_trials_length():
+    from stages.tactile.hmm_experiment import window_logliks
+
+    rng = np.random.default_rng(9)
+    models = [random_model("diag", rng) for _ in range(2)]
+    x = rng.normal(size=(3, 30, D))
+    lengths = np.array([30, 12, 20])
+    x[1, 12:] = np.nan
+    x[2, 20:] = np.nan
+    got = window_logliks(models, x, 10, lengths)
+    assert np.isnan(got[1, :, 12:]).all() and np.isfinite(got[1, :, :12]).all()
+    for i, n in enumerate(lengths):
+        np.testing.assert_allclose(got[i, :, :n],
+                                   window_logliks(models, x[i:i + 1, :n], 10)[0], rtol=1e-12)

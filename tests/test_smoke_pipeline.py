@@ -33,12 +33,13 @@ def test_smoke_pipeline_runs_and_verifies_in_a_copy_elsewhere(smoke, tmp_path):
     assert where not in json.dumps({n: e["metrics"] for n, e in ws.lock()["stages"].items()})
     moved = copy_workspace(ws, tmp_path / "elsewhere" / "ws")
     st = moved.mfm("status")
-    assert "all 23 stages up to date" in st.stdout
+    assert "all 24 stages up to date" in st.stdout
     r = moved.mfm("verify", timeout=1800)
     assert "verify: all outputs identical" in r.stdout, r.stdout + r.stderr
     lock = ws.lock()
     expected = {"tactile.record@ch2", "tactile.record@ch3", "tactile.hmm@ch2",
-                "tactile.evaluate@ch3", "tactile.force_benchmark@ch3", "dlo.record@post",
+                "tactile.evaluate@ch3", "tactile.linear@ch3", "tactile.force_benchmark@ch3",
+                "dlo.record@post",
                 "dlo.record@cleat", "dlo.analysis", "dlo.stability", "report"}
     assert expected <= set(lock["stages"])
     bench = lock["stages"]["tactile.force_benchmark@ch3"]["metrics"]

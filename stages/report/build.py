@@ -154,11 +154,19 @@ def _chapter2(ctx, rep: Report, pub: dict, out: Path) -> None:
     beta = {round(float(b["beta"])): b for b in m["beta"]}
     b_pub = beta.get(round(p["beta"]))
     lat = float(b_pub["latency_s_median"]) if b_pub and b_pub["decided_fraction"] > 0 else None
-    compare(rep, t, "ch2", "beta = 10,000: median decision latency (s)",
+    compare(rep, t, "ch2", f"beta = {p['beta']:,.0f}: median decision latency (s)",
             lat if lat is not None else "not reached", p["beta_decision_s"],
-            "our standardised likelihoods use another scale (docs/tactile-prep.md)", digits=3)
+            (f"{fmt(b_pub['decided_fraction'], 1, True)} of the trials decide before they end"
+             if b_pub else "not in tactile.hmm.betas") + "; a beta belongs to its models "
+            "(the beta rule's curve below)", digits=3)
     compare(rep, t, "ch2", "HMM latency for 250 ms of data (s)", NOT_TIMED, p["hmm_latency_s"],
             "benchmarks/bench_hmm.py", digits=3)
+    pred = _read_table(src / "predictions.parquet")
+    compare(rep, t, "ch2", "trials", float(len(pred["fold"])), float(p["trials"]),
+            "5 sessions x 36 directions x 2 speeds x 2 grips x replicates", digits=0)
+    compare(rep, t, "ch2", "test trials per sector and fold",
+            float(np.mean(sec["trials_mean"])), float(p["test_trials_per_sector_and_fold"]),
+            "mean over the sectors", digits=1)
     body.append(("table", t))
     traces = np.load(src / "traces.npy")
     eot = _read_table(src / "error_over_time.parquet")
@@ -170,6 +178,45 @@ def _chapter2(ctx, rep: Report, pub: dict, out: Path) -> None:
                  "30-degree sector at 500 ms (5 folds)."))
     body.append(("figure", "fig2_hmm_curves.png", "HMM error rate over time and log-likelihood "
                  "traces (2.3)."))
+    _beta_curve(rep, body, m, p, out)
+
+
+def _beta_curve(rep: Report, body: list, m: dict, p: dict, out: Path) -> None:
+    """The beta rule of 2.3.0.2 over every beta of tactile.hmm.betas: latency, the fraction
+    decided before the trial ends and the accuracy of those decisions."""
+    from stages.report import figures
+
+    rows = m["beta"]
+    t = Table("hmm_beta", "The beta rule (2.3.0.2) on the 5-fold test trials: decide at the "
+              "first 10 ms step where one model's window log-likelihood leads every other by "
+              "beta; windows scored from the perturbation's start to the trial's end (median "
+              f"{fmt(m['scored_s_median'], 2)} s)",
+              ["beta", "median latency (s)", "90th pct latency (s)", "decided", "accuracy",
+               "decided and correct"])
+    for b in rows:
+        t.add(f"{b['beta']:,.0f}", fmt(b["latency_s_median"], 2), fmt(b["latency_s_p90"], 2),
+              fmt(b["decided_fraction"], 1, True), fmt(b["accuracy"], 1, True),
+              fmt(b["correct_fraction"], 1, True))
+    rep.numbers.setdefault("ch2", {})["beta_curve"] = rows
+    body.append(("table", t))
+    figures.beta_curve([b["beta"] for b in rows], [b["latency_s_median"] for b in rows],
+                       [b["decided_fraction"] for b in rows], [b["accuracy"] for b in rows],
+                       p["beta"], p["beta_decision_s"], out / "figures" / "fig2_beta_rule.png")
+    body.append(("figure", "fig2_beta_rule.png", "The beta rule: median decision latency, "
+                 "fraction of trials decided and accuracy of the decisions against beta; the "
+                 "dissertation's demonstration point (beta 10,000 within 700 ms) marked."))
+    body.append(("text", (
+        "Reading: a lead is a log-likelihood ratio between two sector models on the same 250 "
+        "ms window (a log Bayes factor), so it does not depend on the data's units, but it "
+        "does depend on the models: it adds up 25 frames of 40 features, and it grows as the "
+        "models' emission densities get narrower. Here every covariance has a floor of "
+        "tactile.hmm.cov_floor (in standardised units), which bounds how narrow a density "
+        "can be; models fitted with another floor, other states, another sensor's noise or "
+        "another protocol give leads on another scale, so the dissertation's beta = 10,000 "
+        "(chosen live for its own models) does not carry over. Ours: the largest lead a "
+        f"trial reaches has median {fmt(m['lead_max_median'], 0)} (90th percentile "
+        f"{fmt(m['lead_max_p90'], 0)}). What carries over is the trade-off of 2.3.0.2: a "
+        "larger beta waits longer and is right more often, and fewer trials reach it.")))
 
 
 # -- Chapter 3 -----------------------------------------------------------------------------------
@@ -195,12 +242,22 @@ def _chapter3(ctx, rep: Report, pub: dict, out: Path) -> None:
               " / ".join(fmt(x, 2, True) for x in pubrow))
         rep.numbers.setdefault("table_3_1", {})[
             "average" if fold == -1 else f"fold {int(fold)}"] = {"ours": row, "published": pubrow}
+    lin = _read_table(ev / "linear_table_3_1.parquet")
+    lin_avg = [float(lin[c][list(lin["fold"]).index(-1)]) for c in ("u5", "u10", "u15")]
+    t.add("linear baseline, average", *(fmt(x, 2, True) for x in lin_avg), "-")
+    rep.numbers["table_3_1"]["linear baseline average"] = lin_avg
     body.append(("table", t))
     avg = [float(t31[c][list(t31["fold"]).index(-1)]) for c in ("u5", "u10", "u15")]
     body.append(("text", f"Reading: at 10 deg our average error rate is {fmt(avg[1], 2, True)} "
                  f"against the published {fmt(p31['average'][1], 2, True)} (difference "
                  f"{fmt(avg[1] - p31['average'][1], 2, True)}); at 5 deg "
                  f"{fmt(avg[0], 2, True)} against {fmt(p31['average'][0], 2, True)}."))
+    body.append(("text", "The linear baseline (tactile.linear): least squares from the same "
+                 "frames' electrode changes (the CNN's sensor) plus a constant to (sin, cos), "
+                 "per fold as the CNN; its median error "
+                 f"{fmt(float(m['linear_median_error_deg']), 1)} deg against the CNN's "
+                 f"{fmt(float(m['median_error_deg']), 1)} deg. What the CNN adds is the gap "
+                 "between the two rows."))
     p32 = pub["table_3_2"]
     t = Table("table_3_2", p32["source"] + "; coverage = fraction of test images inside",
               ["fold", "80%", "90%", "95%", "99%", "coverage 80/90/95/99",
@@ -215,7 +272,21 @@ def _chapter3(ctx, rep: Report, pub: dict, out: Path) -> None:
         rep.numbers.setdefault("table_3_2", {})[
             "average" if fold == -1 else f"fold {int(fold)}"] = {
             "ours_deg": row, "coverage": cov, "published_deg": pubrow}
+    prim = _read_table(ev / "table_3_2_primary.parquet")
+    ip = list(prim["fold"]).index(-1)
+    row = [float(prim[c][ip]) for c in ("c80", "c90", "c95", "c99")]
+    cov = [float(prim[c][ip]) for c in ("coverage80", "coverage90", "coverage95", "coverage99")]
+    t.add("average, around the primary CNN", *(fmt(x, 1) for x in row),
+          " / ".join(fmt(x, 2, True) for x in cov), " / ".join(fmt(x, 1) for x in p32["average"]))
+    rep.numbers["table_3_2"]["average around the primary CNN"] = {
+        "ours_deg": row, "coverage": cov, "published_deg": p32["average"]}
     body.append(("table", t))
+    body.append(("text", "The rows by fold and 'average' centre the intervals (eq. 3.4) on the "
+                 "MVE network's own mean, retrained jointly with the variance in its third "
+                 "phase; 3.3.4 words the interval around the primary network's estimate (Table "
+                 "3.1's CNN), which the row 'around the primary CNN' does with the same "
+                 "variances. The widths differ only through the angle's propagation; the "
+                 "coverage shows which mean the variances describe."))
     ia = list(t32["fold"]).index(-1)
     body.append(("text", f"Reading: our average 90% uncertainty is {fmt(float(t32['c90'][ia]), 1)}"
                  f" deg against the published {fmt(p32['average'][1], 1)} deg; the 90% interval "
@@ -242,17 +313,21 @@ def _chapter3(ctx, rep: Report, pub: dict, out: Path) -> None:
             "benchmarks/bench_cnn.py", digits=4)
     body.append(("table", t))
 
+    _counts(ctx, rep, body, pub["ch3_counts"])
     rob = _read_table(ev / "robustness.parquet")
     t = Table("robustness", "Robustness (3.4.3): the CNN's errors by perturbation speed and by "
               "grip force (3.4.3 discusses robustness to grip, object and contact angle in "
               "prose only; these are the slices our data allow)",
-              ["slice", "value", "images", "median error (deg)", "error rate at 5 / 10 / 15 deg"])
+              ["slice", "value", "images", "median error (deg)", "error rate at 5 / 10 / 15 deg",
+               "linear baseline: median (deg), 5 / 10 / 15 deg"])
     for i in range(len(rob["slice"])):
         name = {"speed_m_s": "speed (m/s)", "grip_force_n_from": "grip force from (N)"}.get(
             str(rob["slice"][i]), str(rob["slice"][i]))
         t.add(name, fmt(float(rob["value"][i]), 2), str(int(rob["images"][i])),
               fmt(float(rob["median_error_deg"][i]), 1),
-              " / ".join(fmt(float(rob[c][i]), 2, True) for c in ("u5", "u10", "u15")))
+              " / ".join(fmt(float(rob[c][i]), 2, True) for c in ("u5", "u10", "u15")),
+              fmt(float(rob["linear_median_error_deg"][i]), 1) + ", " + " / ".join(
+                  fmt(float(rob[f"linear_{c}"][i]), 2, True) for c in ("u5", "u10", "u15")))
     rep.numbers["robustness"] = {k: [v.item() if hasattr(v, "item") else v for v in vals]
                                  for k, vals in rob.items()}
     body.append(("table", t))
@@ -311,27 +386,60 @@ def _chapter3(ctx, rep: Report, pub: dict, out: Path) -> None:
     body.append(("figure", "fig3_4_loss.png", "Figure 3.4: training-batch MSE per iteration "
                  "and test MSE per epoch, per fold."))
     by_dir = _model_curves(ev / "by_direction.parquet", fb / "by_direction.parquet",
-                           "direction_deg", "mean_abs_error_deg")
+                           "direction_deg", "mean_abs_error_deg",
+                           ev / "linear_by_direction.parquet")
     figures.by_direction(by_dir, out / "figures" / "fig3_5a_by_direction.png",
                          "stimulus direction (deg)", "mean absolute error (deg)",
                          "Figure 3.5a: error by direction (folds thin, mean thick)")
     curves = _model_curves(ev / "error_rate_curve.parquet", fb / "error_rate_curve.parquet",
-                           "u_deg", "error_rate")
+                           "u_deg", "error_rate", ev / "linear_error_rate_curve.parquet")
     figures.by_direction(curves, out / "figures" / "fig3_5b_error_rate.png",
                          "uncertainty u (deg)", "error rate (%)",
                          "Figure 3.5b: error rate vs uncertainty", percent=True, xlim=(0, 30))
     body.append(("figure", "fig3_5a_by_direction.png", "Figure 3.5a: average error by stimulus "
-                 "direction, our CNN and the ICRA 2019 network (pretrained where present, "
-                 "retrained)."))
+                 "direction, our CNN, the linear baseline and the ICRA 2019 network (pretrained "
+                 "where present, retrained)."))
     body.append(("figure", "fig3_5b_error_rate.png", "Figure 3.5b: error rate over "
                  "uncertainty, folds thin and average thick."))
 
 
-def _model_curves(cnn_path: Path, bench_path: Path, x: str, y: str) -> dict:
-    """Per model ("cnn" from the evaluation, the others from the benchmark), per fold: (x, y)."""
+def _counts(ctx, rep: Report, body: list, p: dict) -> None:
+    """The dataset's sizes against 3.3.1-3.3.3's."""
     import numpy as np
 
-    out = {"cnn": _curves(_read_table(cnn_path), x, y)}
+    und = _json(ctx.input("tactile.undersample@ch3") / "metrics.json")
+    cnn = ctx.input("tactile.cnn@ch3")
+    cm = _json(cnn / "metrics.json")
+    pred = _read_table(cnn / "predictions.parquet")
+    folds = np.asarray(pred["fold"])
+    images = len(folds)  # every image of the CNN's channel is tested once
+    train = float(np.mean([images - (folds == f).sum() for f in sorted(set(folds.tolist()))]))
+    epochs = len(set(_read_table(cnn / "test_history.parquet")["epoch"].tolist()))
+    t = Table("ch3_counts", p["source"], ["quantity", "ours", "published", "difference",
+                                          "reading"])
+    compare(rep, t, "ch3_counts", "trials recorded", float(und["trials_before"]),
+            float(p["trials_recorded"]), "sessions x replicates x 36 directions x speeds",
+            digits=0)
+    compare(rep, t, "ch3_counts", "trials kept by undersampling", float(und["trials_after"]),
+            float(p["trials_kept"]), f"{und['n_bins']} angle bins of {und['per_bin']}",
+            digits=0)
+    compare(rep, t, "ch3_counts", "images (one sensor)", float(images), float(p["images"]),
+            "41 a trial", digits=0)
+    compare(rep, t, "ch3_counts", "training images per fold", train,
+            float(p["training_images_per_fold"]), "mean over the folds", digits=0)
+    compare(rep, t, "ch3_counts", "iterations per epoch",
+            float(cm["iterations_per_fold"]) / max(epochs, 1), float(p["iterations_per_epoch"]),
+            "training images / batch size, rounded up", digits=0)
+    body.append(("table", t))
+
+
+def _model_curves(cnn_path: Path, bench_path: Path, x: str, y: str, linear_path: Path) -> dict:
+    """Per model ("cnn" and "linear" from the evaluation, the others from the benchmark), per
+    fold: (x, y)."""
+    import numpy as np
+
+    out = {"cnn": _curves(_read_table(cnn_path), x, y),
+           "linear": _curves(_read_table(linear_path), x, y)}
     bench = _read_table(bench_path)
     models = np.asarray(bench["model"])
     for model in sorted(set(models.tolist()) - {"cnn"}):

@@ -73,6 +73,26 @@ def hmm_curves(time_s: np.ndarray, error: np.ndarray, traces: np.ndarray, path: 
     return _save(fig, path)
 
 
+def beta_curve(betas: list[float], latency: list[float], decided: list[float],
+               accuracy: list[float], beta_pub: float, latency_pub: float, path: Path) -> Path:
+    """The beta rule's trade-off: latency, decided fraction and accuracy against beta."""
+    plt = _plt()
+    x = np.maximum(np.asarray(betas, float), 0.5)  # beta = 0 drawn at the left edge
+    fig, axes = plt.subplots(1, 2, figsize=(8.5, 3.2))
+    axes[0].semilogx(x, latency, "bo-", label="ours (median)")
+    axes[0].semilogx([beta_pub], [latency_pub], "r*", ms=12, label="dissertation's demo")
+    axes[0].set_xlabel("beta")
+    axes[0].set_ylabel("decision latency (s)")
+    axes[0].legend(loc="upper left", fontsize=7)
+    axes[1].semilogx(x, 100 * np.asarray(decided, float), "ks-", label="decided")
+    axes[1].semilogx(x, 100 * np.asarray(accuracy, float), "g^-", label="accuracy of decisions")
+    axes[1].set_xlabel("beta")
+    axes[1].set_ylabel("%")
+    axes[1].set_ylim(0, 102)
+    axes[1].legend(loc="lower left", fontsize=7)
+    return _save(fig, path)
+
+
 def tactile_images(images: list[np.ndarray], labels: list[str], path: Path) -> Path:
     """Figures 3.2/3.3: tactile images (20 x 20) and one interpolated surface."""
     plt = _plt()
@@ -119,7 +139,7 @@ def by_direction(curves: dict[str, dict[int, tuple[np.ndarray, np.ndarray]]], pa
     plt = _plt()
     fig, ax = plt.subplots(figsize=(5.6, 3.4))
     colours = {"cnn": "tab:blue", "icra19": "tab:red", "retrained": "tab:orange",
-               "mve": "tab:green"}
+               "mve": "tab:green", "linear": "tab:gray"}
     scale = 100.0 if percent else 1.0
     for model, folds in curves.items():
         c = colours.get(model, "k")

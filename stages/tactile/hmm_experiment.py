@@ -2,7 +2,8 @@
 
 Plain functions on arrays (the stage in stages/tactile/steps/hmm.py does the file I/O):
 train one HMM per 30-degree sector on the first 500 ms of its training trials, score every
-test trial's sliding 250 ms windows under all 12 models, take the argmax as the estimate, and
+test trial's sliding 250 ms windows under all 12 models (from the perturbation's start to the
+trial's end), take the argmax as the estimate, and
 measure the real-time decision rule of 2.3.0.2 (act when the best log-likelihood leads every
 other by at least beta).
 """
@@ -35,9 +36,18 @@ def train_models(x: np.ndarray, y: np.ndarray, n_sectors: int, n_states: int, co
     return models
 
 
-def window_logliks(models: list[GaussianHMM], x: np.ndarray, window: int) -> np.ndarray:
-    """(n, M, T): each model's log-likelihood of the preceding ``window`` steps, every step."""
-    return np.stack([m.window_scores(x, window) for m in models], axis=1)
+def window_logliks(models: list[GaussianHMM], x: np.ndarray, window: int,
+                   lengths: np.ndarray | None = None) -> np.ndarray:
+    """(n, M, T): each model's log-likelihood of the preceding ``window`` steps, every step.
+    With ``lengths``, sequence i holds only its first lengths[i] steps (NaN from there on)."""
+    if lengths is None:
+        return np.stack([m.window_scores(x, window) for m in models], axis=1)
+    lengths = np.asarray(lengths)
+    out = np.full((len(x), len(models), x.shape[1]), np.nan)
+    for n in np.unique(lengths):
+        rows = np.nonzero(lengths == n)[0]
+        out[rows, :, :n] = window_logliks(models, x[rows, :n], window)
+    return out
 
 
 def error_rate_over_time(ll: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -49,10 +59,12 @@ def beta_rule(ll: np.ndarray, y: np.ndarray, betas: list[float], step_s: float =
               ) -> list[dict]:
     """For each beta: decide at the first step where the best model leads all others by at
     least beta. Latency (s from the perturbation's start), accuracy of the decisions made,
-    and the fraction of trials decided within the window."""
-    top2 = np.sort(ll, axis=1)[:, -2:, :]          # (n, 2, T)
-    lead = top2[:, 1] - top2[:, 0]                 # (n, T)
-    best = ll.argmax(axis=1)                       # (n, T)
+    the fraction of trials decided before they end, and the fraction decided correctly. Steps
+    after a trial's end are NaN in ``ll`` and never decide."""
+    top2 = np.sort(ll, axis=1)[:, -2:, :]          # (n, 2, T); NaN sorts last
+    lead = top2[:, 1] - top2[:, 0]                 # (n, T); NaN after the trial's end
+    lead = np.where(np.isnan(lead), -np.inf, lead)
+    best = np.where(np.isnan(ll), -np.inf, ll).argmax(axis=1)  # (n, T)
     out = []
     for b in betas:
         hit = lead >= b
@@ -67,5 +79,8 @@ def beta_rule(ll: np.ndarray, y: np.ndarray, betas: list[float], step_s: float =
             else float("nan"),
             "latency_s_mean": float(np.mean((first[rows] + 1) * step_s)) if len(rows)
             else float("nan"),
+            "latency_s_p90": float(np.percentile((first[rows] + 1) * step_s, 90))
+            if len(rows) else float("nan"),
+            "correct_fraction": float(correct.sum() / len(ll)),
         })
     return out

@@ -1,13 +1,17 @@
 """``tactile.hmm@ch2``: Chapter 2's sector HMMs under 5-fold (one session per fold) CV.
 
 Each fold trains 12 sector HMMs (Appendix A) on the other sessions' first 500 ms, then scores
-every test trial's preceding-250 ms window at every 10 ms step under all 12 models. Outputs:
-  error_over_time.parquet   step, time_s, error rate over all folds (Figure 2.3)
+every test trial's preceding-250 ms window at every 10 ms step under all 12 models, from the
+perturbation's start to the trial's end (the release: the 500 ms figures read the first 50
+steps; the beta rule may decide later, as the dissertation's 700 ms demonstration did). Outputs:
+  error_over_time.parquet   step, time_s, error rate over all folds, first 500 ms (Figure 2.3)
   sector_errors.parquet     per sector at 500 ms: errors and trials averaged over folds, the
                             rate (the numbers of Figure 2.2b)
   traces.npy                (12 true sectors, 12 models, 50 steps) mean window log-likelihood
                             of the test trials of each sector (the curves of 2.3.0.1)
-  beta.parquet              the beta decision rule: latency and accuracy per beta (2.3.0.2)
+  beta.parquet              the beta decision rule per beta (2.3.0.2): median, mean and 90th
+                            percentile latency, fraction decided before the trial's end,
+                            accuracy of the decisions, fraction decided correctly
   predictions.parquet       per test trial: fold, true sector, estimate at 500 ms
   models/fold-N.safetensors the 12 fitted models of each fold
 Sectors are numbered 1-12 counterclockwise from 0 degrees, in the object's frame (the
@@ -29,7 +33,7 @@ def run_fold(job: dict) -> dict:
     h = job["hmm"]
     models = train_models(x[~test], y[~test], h["sectors"], h["n_states"], h["covariance"],
                           h["n_iter"], h["tol"], h["cov_floor"], job["seed"])
-    ll = window_logliks(models, x[test], h["window"])
+    ll = window_logliks(models, job["trials"], h["window"], job["frames"])
     return {"ll": ll.astype(np.float64), "models": [m.state_dict() for m in models],
             "iterations": [len(m.history) for m in models]}
 
@@ -51,7 +55,9 @@ def hmm(ctx) -> None:
     h = ctx.params.table("tactile.hmm")
     src = ctx.input(f"tactile.hmm_features@{P}")
     x = np.load(src / "features.npy").astype(np.float64)
+    whole = np.load(src / "trials.npy").astype(np.float64)
     idx = read_table(src / "index.parquet")
+    frames = np.asarray(idx["frames"])
     if h["angle_source"] == "commanded":
         angle = object_angle(idx["commanded_angle"])
     elif h["angle_source"] == "measured":
@@ -65,19 +71,24 @@ def hmm(ctx) -> None:
     if len(folds) < 2:
         raise MFMError(f"tactile.hmm@{P}: the trials come from {len(folds)} session(s); "
                        f"session folds need at least 2")
-    jobs = [{"x": x, "y": y, "test": idx["session"] == f, "hmm": dict(h),
-             "seed": ctx.seed(f"fold-{int(f)}") % (2**31)} for f in folds]
+    jobs = []
+    for f in folds:
+        test = np.asarray(idx["session"] == f)
+        jobs.append({"x": x, "y": y, "test": test, "trials": whole[test],
+                     "frames": frames[test], "hmm": dict(h),
+                     "seed": ctx.seed(f"fold-{int(f)}") % (2**31)})
     results = ctx.map(run_fold, jobs, desc=f"tactile.hmm@{P} folds")
-    t_steps = x.shape[1]
-    ll = np.zeros((len(y), n_sec, t_steps))
+    t_steps = x.shape[1]  # the 500 ms the models train on and the figures read
+    ll_all = np.zeros((len(y), n_sec, whole.shape[1]))
     fold_of = np.zeros(len(y), int)
     (ctx.out / "models").mkdir()
     for f, job, res in zip(folds, jobs, results, strict=True):
-        ll[job["test"]] = res["ll"]
+        ll_all[job["test"]] = res["ll"]
         fold_of[job["test"]] = int(f)
         tensors = {f"sector{s + 1}.{k}": np.ascontiguousarray(v)
                    for s, m in enumerate(res["models"]) for k, v in m.items()}
         save_file(tensors, str(ctx.out / "models" / f"fold-{int(f) + 1}.safetensors"))
+    ll = ll_all[:, :, :t_steps]
     err_t = error_rate_over_time(ll, y)
     step_s = 0.01
     write_table(ctx.out / "error_over_time.parquet", {
@@ -99,7 +110,11 @@ def hmm(ctx) -> None:
     traces = np.stack([ll[y == s].mean(axis=0) if (y == s).any()
                        else np.full((n_sec, t_steps), np.nan) for s in range(n_sec)])
     np.save(ctx.out / "traces.npy", traces.astype(np.float64))
-    betas = beta_rule(ll, y, list(h["betas"]), step_s)
+    betas = beta_rule(ll_all, y, list(h["betas"]), step_s)
+    top2 = np.sort(np.where(np.isnan(ll_all), -np.inf, ll_all), axis=1)[:, -2:]
+    with np.errstate(invalid="ignore"):
+        lead_max = np.nanmax(np.where(np.isfinite(top2[:, 1]), top2[:, 1] - top2[:, 0],
+                                      np.nan), axis=1)  # the largest lead each trial reaches
     write_table(ctx.out / "beta.parquet", {k: [b[k] for b in betas] for k in betas[0]})
     write_table(ctx.out / "predictions.parquet", {
         "trial_id": idx["trial_id"], "session_file": idx["session_file"], "fold": fold_of,
@@ -113,5 +128,8 @@ def hmm(ctx) -> None:
         "sectors_at_most_13pct": int((rate <= 0.13).sum()),
         "folds": int(len(folds)),
         "em_iterations_max": int(max(max(r["iterations"]) for r in results)),
+        "scored_s_median": float(np.median(frames) * step_s),
+        "lead_max_median": float(np.median(lead_max)),
+        "lead_max_p90": float(np.percentile(lead_max, 90)),
         "beta": betas,
     })

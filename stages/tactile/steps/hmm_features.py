@@ -2,8 +2,11 @@
 
 Per trial, the first 500 ms of the perturbation (50 steps at 100 Hz): x_t = {e_1, pdc_1, e_2,
 pdc_2}, the baseline-subtracted electrode and pressure changes of both sensors. Outputs
-features.npy (n, 50, 40) float32 and index.parquet (trial, session file, session = fold, the
-commanded and the label angle, speed, grip level).
+features.npy (n, 50, 40) float32 (what the models train on), trials.npy (n, T_max, 40) float32
+with every frame from the perturbation's start to the release (the trial's end; NaN after it,
+what the real-time windows are scored on) and index.parquet (trial, session file, session =
+fold, the commanded and the label angle, speed, grip level, frames = the trial's length in
+trials.npy).
 """
 
 from __future__ import annotations
@@ -13,7 +16,8 @@ from pipeline import MFMError, stage
 
 @stage("tactile.hmm_features", foreach=["ch2"],
        inputs=["tactile.baseline@{item}", "tactile.labels@{item}"],
-       params=["tactile.hmm_features"], outputs=["features.npy", "index.parquet"])
+       params=["tactile.hmm_features"],
+       outputs=["features.npy", "trials.npy", "index.parquet"])
 def hmm_features(ctx) -> None:
     """Stack the 40-dim observation sequences of every trial."""
     import numpy as np
@@ -27,7 +31,7 @@ def hmm_features(ctx) -> None:
     lab = read_table(ctx.input(f"tactile.labels@{P}", "labels.parquet"))
     d_el, d_pdc, t_rel, trow = load(base, "delta_electrodes", "delta_pdc", "t_rel", "trial_row")
     starts = np.searchsorted(trow, np.arange(len(rows["trial_id"]) + 1))
-    feats = []
+    whole = []
     for r in range(len(rows["trial_id"])):
         a, z = starts[r], starts[r + 1]
         first = int(np.searchsorted(t_rel[a:z], 0.005))  # the first frame after the start
@@ -35,15 +39,20 @@ def hmm_features(ctx) -> None:
             raise MFMError(f"tactile.hmm_features@{P}: {rows['session_file'][r]} trial "
                            f"{rows['trial_id'][r]} has {z - a - first} frames after the "
                            f"perturbation's start, fewer than {steps}")
-        e = d_el[a:z][first:first + steps]
-        p = d_pdc[a:z][first:first + steps]
-        feats.append(np.concatenate([e[:, 0], p[:, :1], e[:, 1], p[:, 1:]], axis=1))
+        e, p = d_el[a:z][first:], d_pdc[a:z][first:]
+        whole.append(np.concatenate([e[:, 0], p[:, :1], e[:, 1], p[:, 1:]], axis=1))
     assert (lab["trial_id"] == rows["trial_id"]).all()
-    np.save(ctx.out / "features.npy", np.stack(feats).astype(np.float32))
+    frames = np.array([len(w) for w in whole])
+    trials = np.full((len(whole), int(frames.max()), 40), np.nan, np.float32)
+    for i, w in enumerate(whole):
+        trials[i, :len(w)] = w
+    np.save(ctx.out / "features.npy", trials[:, :steps].copy())
+    np.save(ctx.out / "trials.npy", trials)
     write_table(ctx.out / "index.parquet", {
         "trial_id": rows["trial_id"], "session_file": rows["session_file"],
         "session": rows["session"], "commanded_angle": rows["commanded_angle"],
         "label_angle": lab["label_angle"], "speed": rows["speed"],
-        "grip_level": rows["grip_level"]})
-    ctx.metrics({"trials": len(feats), "steps": steps, "dims": 40,
+        "grip_level": rows["grip_level"], "frames": frames})
+    ctx.metrics({"trials": len(whole), "steps": steps, "dims": 40,
+                 "trial_frames_min": int(frames.min()), "trial_frames_max": int(frames.max()),
                  "sessions": int(len(np.unique(rows["session"])))})

@@ -12,23 +12,19 @@ from __future__ import annotations
 from pipeline import MFMError, stage
 
 
-@stage("tactile.images", foreach=["ch3"],
-       inputs=["tactile.undersample@{item}", "tactile.baseline@{item}"],
-       params=["tactile.images"], outputs=["images.npy", "index.parquet"])
-def images(ctx) -> None:
-    """Interpolate the electrode changes of the selected trials into 20 x 20 images."""
+def image_frames(ctx, sel: dict, base) -> tuple[list, dict]:
+    """The electrode changes behind the images: per selected trial and sensor, the (steps, 19)
+    frames of the last ``tactile.images.steps`` frames up to the perturbation's end, and the
+    index rows (trial, session file, fold, sensor, step, label angle, sin, cos), in the order
+    images.npy holds them. tactile.linear uses the same frames."""
     import numpy as np
 
-    from stages.tactile.images import TactileImager
-    from stages.tactile.steps.io import load, read_table, write_table
+    from stages.tactile.steps.io import load, read_table
 
     P = ctx.item
-    p = ctx.params.table("tactile.images")
-    sel = read_table(ctx.input(f"tactile.undersample@{P}", "selection.parquet"))
-    base = ctx.input(f"tactile.baseline@{P}")
     rows = read_table(base / "trials.parquet")
     d_el, t_rel, trow = load(base, "delta_electrodes", "t_rel", "trial_row")
-    steps = int(p["steps"])
+    steps = int(ctx.params["tactile.images.steps"])
     key = {(f, int(t)): i for i, (f, t) in enumerate(zip(rows["session_file"], rows["trial_id"],
                                                          strict=True))}
     starts = np.searchsorted(trow, np.arange(len(rows["trial_id"]) + 1))
@@ -54,10 +50,27 @@ def images(ctx) -> None:
             idx["step"] += list(range(n))
             for c in ("label_angle", "sin", "cos"):
                 idx[c] += [float(sel[c][j])] * n
+    return frames, idx
+
+
+@stage("tactile.images", foreach=["ch3"],
+       inputs=["tactile.undersample@{item}", "tactile.baseline@{item}"],
+       params=["tactile.images"], outputs=["images.npy", "index.parquet"])
+def images(ctx) -> None:
+    """Interpolate the electrode changes of the selected trials into 20 x 20 images."""
+    import numpy as np
+
+    from stages.tactile.images import TactileImager
+    from stages.tactile.steps.io import read_table, write_table
+
+    P = ctx.item
+    p = ctx.params.table("tactile.images")
+    sel = read_table(ctx.input(f"tactile.undersample@{P}", "selection.parquet"))
+    frames, idx = image_frames(ctx, sel, ctx.input(f"tactile.baseline@{P}"))
     imager = TactileImager(int(p["size"]))
     imgs = imager(np.concatenate(frames))
     np.save(ctx.out / "images.npy", imgs)
     write_table(ctx.out / "index.parquet", idx)
     ctx.metrics({"images": int(len(imgs)), "trials": int(len(sel["trial_id"])),
-                 "steps_per_trial": steps, "pixels_inside_hull": int(imager.inside.sum()),
+                 "steps_per_trial": int(p["steps"]), "pixels_inside_hull": int(imager.inside.sum()),
                  "pixel_abs_max": float(np.abs(imgs).max())})
