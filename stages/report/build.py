@@ -14,10 +14,11 @@ title. Nothing here depends on the clock: the same inputs give the same bytes.
 
 from __future__ import annotations
 
+import json
 import math
 from pathlib import Path
 
-from pipeline import stage
+from pipeline import MFMError, stage
 from pipeline.hashing import CODE_VERSION, code_version
 
 INPUTS = ["tactile.record@ch2", "tactile.record@ch3", "tactile.trials@ch3", "tactile.labels@ch3",
@@ -25,7 +26,9 @@ INPUTS = ["tactile.record@ch2", "tactile.record@ch3", "tactile.trials@ch3", "tac
           "tactile.evaluate@ch3", "tactile.force_benchmark@ch3", "dlo.record@post",
           "dlo.record@cleat", "dlo.analysis", "dlo.stability"]
 PUBLISHED = Path(__file__).with_name("dissertation.toml")
-NOT_TIMED = "not run: timing is machine-dependent, so the pipeline does not time; `make bench`"
+# the latest `make bench` results, where they exist (the pipeline itself times nothing)
+BENCH = {"hmm": "benchmarks/results/bench_hmm.json", "cnn": "benchmarks/results/bench_cnn.json"}
+NOT_TIMED = "not measured here: run `make bench` (timing is machine-dependent)"
 
 
 class Report:
@@ -85,13 +88,29 @@ def _read_table(path: Path) -> dict:
     return read_table(path)
 
 
-def _json(path: Path):
-    import json
+def _bench(ctx, name: str, keys: tuple[str, ...], what: str):
+    """(seconds, reading) from the latest `make bench` result of ``name``, or (a note, the
+    benchmark to run) where there is none: a latency belongs to a CPU, so it is named."""
+    path = Path(ctx.deps[BENCH[name]])
+    if not path.is_file():
+        return NOT_TIMED, f"benchmarks/bench_{name}.py"
+    try:
+        doc = json.loads(path.read_text())
+        value = doc
+        for k in keys:
+            value = value[k]
+        seconds = float(value) / 1000.0
+    except (ValueError, KeyError, TypeError) as e:
+        raise MFMError(f"report: {BENCH[name]}: expected bench_{name}'s JSON with "
+                       f"{'.'.join(keys)} (ms); rerun make bench ({e})") from None
+    return seconds, f"{what}; `make bench` on {doc.get('cpu', 'an unnamed CPU')}"
 
+
+def _json(path: Path):
     return json.loads(path.read_text())
 
 
-@stage("report", inputs=INPUTS, params=["report"], deps=[CODE_VERSION],
+@stage("report", inputs=INPUTS, params=["report"], deps=[CODE_VERSION, *BENCH.values()],
        outputs=["index.md", "index.html", "numbers.json", "figures/", "tables/"])
 def report(ctx) -> None:
     """Regenerate the dissertation's tables and figures next to the published numbers."""
@@ -159,8 +178,11 @@ def _chapter2(ctx, rep: Report, pub: dict, out: Path) -> None:
             (f"{fmt(b_pub['decided_fraction'], 1, True)} of the trials decide before they end"
              if b_pub else "not in tactile.hmm.betas") + "; a beta belongs to its models "
             "(the beta rule's curve below)", digits=3)
-    compare(rep, t, "ch2", "HMM latency for 250 ms of data (s)", NOT_TIMED, p["hmm_latency_s"],
-            "benchmarks/bench_hmm.py", digits=3)
+    lat, reading = _bench(ctx, "hmm", ("streaming", "ours_update_ms_median"),
+                          "one new 10 ms sample updates all 12 models' 250 ms window "
+                          "log-likelihoods (streaming), median")
+    compare(rep, t, "ch2", "HMM latency for 250 ms of data (s)", lat, p["hmm_latency_s"],
+            reading, digits=5)
     pred = _read_table(src / "predictions.parquet")
     compare(rep, t, "ch2", "trials", float(len(pred["fold"])), float(p["trials"]),
             "5 sessions x 36 directions x 2 speeds x 2 grips x replicates", digits=0)
@@ -309,8 +331,10 @@ def _chapter3(ctx, rep: Report, pub: dict, out: Path) -> None:
             f"({fmt(float(m['uncertainty_at_10pct_error_deg']), 1)} deg here)")
     compare(rep, t, "ch3", "median angular error (deg)", float(m["median_error_deg"]),
             p["median_error_deg"])
-    compare(rep, t, "ch3", "CNN latency per frame (s)", NOT_TIMED, p["cnn_latency_s"],
-            "benchmarks/bench_cnn.py", digits=4)
+    lat, reading = _bench(ctx, "cnn", ("realtime_frame", "median_ms"),
+                          "one frame through the image maker, the CNN and the MVE, median")
+    compare(rep, t, "ch3", "CNN latency per frame (s)", lat, p["cnn_latency_s"], reading,
+            digits=5)
     body.append(("table", t))
 
     _counts(ctx, rep, body, pub["ch3_counts"])
