@@ -338,6 +338,7 @@ def _chapter3(ctx, rep: Report, pub: dict, out: Path) -> None:
     body.append(("table", t))
 
     _counts(ctx, rep, body, pub["ch3_counts"])
+    _image_window(ctx, rep, body)
     rob = _read_table(ev / "robustness.parquet")
     t = Table("robustness", "Robustness (3.4.3): the CNN's errors by perturbation speed and by "
               "grip force (3.4.3 discusses robustness to grip, object and contact angle in "
@@ -454,6 +455,20 @@ def _counts(ctx, rep: Report, body: list, p: dict) -> None:
     compare(rep, t, "ch3_counts", "iterations per epoch",
             float(cm["iterations_per_fold"]) / max(epochs, 1), float(p["iterations_per_epoch"]),
             "training images / batch size, rounded up", digits=0)
+    body.append(("table", t))
+
+
+def _image_window(ctx, rep: Report, body: list) -> None:
+    """Where the images' frames lie in the perturbation, per speed (docs/tactile-prep.md)."""
+    m = _json(ctx.input("tactile.images@ch3") / "metrics.json")
+    t = Table("image_window", "The 41 image frames per trial (3.3.2), ending at the "
+              f"{m['window_end'].replace('_', ' ')}: where they lie in the perturbation",
+              ["speed (m/s)", "earliest frame after the onset (s)",
+               "frames under 10% of the final shear"])
+    for speed, v in m["by_speed"].items():
+        t.add(speed, fmt(v["earliest_frame_after_onset_s"], 2),
+              fmt(v["frames_under_10pct_shear"], 1, True))
+    rep.numbers["image_window"] = m["by_speed"]
     body.append(("table", t))
 
 

@@ -24,7 +24,8 @@ def fit_direction(x_train, y_train, x_test):
 
 @stage("tactile.linear", foreach=["ch3"],
        inputs=["tactile.undersample@{item}", "tactile.baseline@{item}", "tactile.images@{item}"],
-       params=["tactile.images.steps", "tactile.cnn.channels", "tactile.cnn.sensor"],
+       params=["tactile.images.steps", "tactile.images.window_end", "tactile.cnn.channels",
+               "tactile.cnn.sensor"],
        outputs=["predictions.parquet"])
 def linear(ctx) -> None:
     """Fit the linear direction baseline of every fold and predict its test frames."""
@@ -38,7 +39,7 @@ def linear(ctx) -> None:
 
     P = ctx.item
     sel = read_table(ctx.input(f"tactile.undersample@{P}", "selection.parquet"))
-    frames, idx = image_frames(ctx, sel, ctx.input(f"tactile.baseline@{P}"))
+    frames, idx, _ = image_frames(ctx, sel, ctx.input(f"tactile.baseline@{P}"))
     el = np.concatenate(frames).astype(np.float64)          # (K, 19), images.npy's order
     images = ctx.input(f"tactile.images@{P}")
     try:  # the CNN's rows and channels, from the images' own index
