@@ -23,7 +23,8 @@ from pipeline import MFMError, stage
 @stage("tactile.force_benchmark", foreach=["ch3"],
        inputs=["tactile.trials@{item}", "tactile.images@{item}", "tactile.cnn@{item}",
                "tactile.force_retrain"],
-       params=["tactile.force_benchmark", "tactile.protocol.{item}.contact_angle_deg"],
+       params=["tactile.force_benchmark", "tactile.protocol.{item}.contact_angle_deg",
+               "tactile.images.window_end"],
        deps=["param:tactile.force_benchmark.checkpoint"],
        outputs=["by_direction.parquet", "error_rate_curve.parquet", "predictions.parquet"])
 def force_benchmark(ctx) -> None:
@@ -80,6 +81,9 @@ def force_benchmark(ctx) -> None:
                                                          strict=True))}
     starts = np.searchsorted(trow, np.arange(len(rows["trial_id"]) + 1))
     n_tare = int(b["tare_frames"])
+    # the images' window: its last frame at the release or at the motion's end (tactile.images)
+    end_at = ("t_release" if ctx.params["tactile.images.window_end"] == "release"
+              else "t_perturbation_end")
     tared, pdc_t = [], []
     trials = list(dict.fromkeys(zip(idx["session_file"][sel], idx["trial_id"][sel],
                                     strict=True)))
@@ -88,10 +92,10 @@ def force_benchmark(ctx) -> None:
         a, z = starts[r], starts[r + 1]
         tare = el[a:a + n_tare, 0].astype(np.float64).mean(axis=0)
         tare_p = pdc[a:a + n_tare, 0].astype(np.float64).mean()
-        end = a + int(np.searchsorted(t_ns[a:z], rows["t_perturbation_end"][r], side="right"))
+        end = a + int(np.searchsorted(t_ns[a:z], rows[end_at][r], side="right"))
         if end - a < steps:
             raise MFMError(f"tactile.force_benchmark@{P}: {f} trial {tid}: fewer than {steps} "
-                           f"frames before the perturbation's end")
+                           f"frames before the images' window ends ({end_at})")
         tared.append(el[end - steps:end, 0] - tare)
         pdc_t.append(pdc[end - steps:end, 0] - tare_p)
     tared = np.concatenate(tared).astype(np.float32)
