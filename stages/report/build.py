@@ -448,6 +448,14 @@ def _counts(ctx, rep: Report, body: list, p: dict) -> None:
     compare(rep, t, "ch3_counts", "trials kept by undersampling", float(und["trials_after"]),
             float(p["trials_kept"]), f"{und['n_bins']} angle bins of {und['per_bin']}",
             digits=0)
+    sizes = und.get("uniform_subset_sizes", {})
+    alt = ", ".join(f"{n}: {v['edges_from_0']}"
+                    for n, v in sorted(sizes.items(), key=lambda kv: int(kv[0]))
+                    if p["trials_kept"] % int(n) == 0)
+    if alt:
+        compare(rep, t, "ch3_counts", "trials a uniform subset keeps with n equal bins", alt,
+                None, "n: kept (bins from 0 deg); 1,560 = n x (the emptiest bin) needs n among "
+                "those that divide it; see undersample's metrics for shifted bins", digits=0)
     compare(rep, t, "ch3_counts", "images (one sensor)", float(images), float(p["images"]),
             "41 a trial", digits=0)
     compare(rep, t, "ch3_counts", "training images per fold", train,

@@ -16,6 +16,8 @@ from pipeline import MFMError, stage
        params=["tactile.undersample"], outputs=["selection.parquet"])
 def undersample(ctx) -> None:
     """Undersample to a uniform angle distribution and assign stratified folds."""
+    import math
+
     import numpy as np
 
     from stages.tactile.prep import angle_bins, stratified_folds
@@ -41,7 +43,18 @@ def undersample(ctx) -> None:
     write_table(ctx.out / "selection.parquet", sel)
     before = np.bincount(bins, minlength=n_bins)
     after = np.bincount(bins[idx], minlength=n_bins)
+    # how many trials a uniform subset keeps with other equal bins (edges from 0 and shifted by
+    # half a bin): the dissertation's 1,560 = n x (its emptiest bin) for its own n and data
+    sizes = {}
+    for n in (6, 8, 10, 12, 15, 18, 20, 24, 30, 36, 40, 60, 72):
+        half = math.pi / n
+        sizes[str(n)] = {
+            "edges_from_0": n * int(np.bincount(angle_bins(lab["label_angle"], n),
+                                                minlength=n).min()),
+            "edges_shifted_half_bin": n * int(np.bincount(
+                angle_bins(lab["label_angle"] + half, n), minlength=n).min())}
     ctx.metrics({"trials_before": int(len(bins)), "trials_after": int(len(idx)),
+                 "uniform_subset_sizes": sizes,
                  "per_bin": int(after[0]), "n_bins": n_bins,
                  "hist_before": before.tolist(), "hist_after": after.tolist(),
                  "fold_sizes": np.bincount(folds, minlength=int(u["n_folds"])).tolist()})
