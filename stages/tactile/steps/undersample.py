@@ -2,9 +2,11 @@
 
 Arm compliance bends the actual directions away from the commanded 10-degree grid (3.3.1), so
 the trials are undersampled until every angle bin holds the same count (as many as the emptiest
-bin, at most target_trials / n_bins), seeded, and dealt into folds stratified by bin: each test
-fold is 20 % of the trials with the same angle distribution. Output selection.parquet (the
-selected trials with their bin and fold); the histograms before and after are in the metrics.
+bin, at most target_trials / n_bins), seeded, with the bins centred on the directions 0, 30, ...
+deg (``bin_edges = "centred"``) or starting at 0 (``"from_zero"``), and dealt into folds
+stratified by bin: each test fold is 20 % of the trials with the same angle distribution.
+Output selection.parquet (the selected trials with their bin and fold); the histograms before
+and after are in the metrics.
 """
 
 from __future__ import annotations
@@ -27,7 +29,8 @@ def undersample(ctx) -> None:
     u = ctx.params.table("tactile.undersample")
     lab = read_table(ctx.input(f"tactile.labels@{ctx.item}", "labels.parquet"))
     n_bins = int(u["n_bins"])
-    bins = angle_bins(lab["label_angle"], n_bins)
+    shift = math.pi / n_bins if u["bin_edges"] == "centred" else 0.0  # half a bin
+    bins = angle_bins(lab["label_angle"] + shift, n_bins)
     rng = ctx.rng("undersample").numpy
     idx = pick(bins, n_bins, int(u["target_trials"]), rng)
     if len(idx) == 0:
@@ -55,6 +58,6 @@ def undersample(ctx) -> None:
                 angle_bins(lab["label_angle"] + half, n), minlength=n).min())}
     ctx.metrics({"trials_before": int(len(bins)), "trials_after": int(len(idx)),
                  "uniform_subset_sizes": sizes,
-                 "per_bin": int(after[0]), "n_bins": n_bins,
+                 "per_bin": int(after[0]), "n_bins": n_bins, "bin_edges": u["bin_edges"],
                  "hist_before": before.tolist(), "hist_after": after.tolist(),
                  "fold_sizes": np.bincount(folds, minlength=int(u["n_folds"])).tolist()})
