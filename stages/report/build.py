@@ -356,6 +356,20 @@ def _chapter3(ctx, rep: Report, pub: dict, out: Path) -> None:
     rep.numbers["robustness"] = {k: [v.item() if hasattr(v, "item") else v for v in vals]
                                  for k, vals in rob.items()}
     body.append(("table", t))
+    verdicts = m.get("robustness_verdicts", {})
+    if verdicts:
+        t = Table("robustness_verdict", "3.4.3's verdict on our slices: a slicing matters when a "
+                  "slice's median error differs from the overall median by more than twice the "
+                  "standard deviation of the median over the folds",
+                  ["quantity", "ours", "published", "difference", "reading"])
+        for name, v in verdicts.items():
+            label = {"speed_m_s": "perturbation speed", "grip_force_n_from": "grip force"}.get(
+                name, name)
+            compare(rep, t, "robustness_verdict", label, v["verdict"],
+                    pub["ch3"]["speed_grip_verdict"],
+                    f"largest slice difference {fmt(v['max_abs_diff_deg'], 2)} deg, fold "
+                    f"spread {fmt(v['fold_spread_deg'], 2)} deg")
+        body.append(("table", t))
 
     fb = ctx.input("tactile.force_benchmark@ch3")
     fm = _json(fb / "metrics.json")

@@ -139,6 +139,19 @@ def evaluate(ctx) -> None:
         for u, r in zip(table_u, error_rate_at(lin_err[m], np.array(table_u)), strict=True):
             rob[f"linear_u{u:g}"].append(float(r))
     write_table(ctx.out / "robustness.parquet", rob)
+    # 3.4.3's verdict ("no meaningful impact"), measured against how much the median error
+    # moves between folds anyway: a slice matters when its median differs from the overall
+    # median by more than twice the folds' standard deviation of the median
+    spread = float(np.std([np.median(err[cnn["fold"] == f]) for f in folds], ddof=1)) \
+        if len(folds) > 1 else float("nan")
+    overall = float(np.median(err))
+    verdicts = {}
+    for name in dict.fromkeys(rob["slice"]):
+        meds = [m for s, m in zip(rob["slice"], rob["median_error_deg"], strict=True) if s == name]
+        diff = max(abs(m - overall) for m in meds)
+        verdicts[name] = {"max_abs_diff_deg": diff, "fold_spread_deg": spread,
+                          "verdict": "no meaningful impact" if diff <= 2 * spread
+                          else "an impact beyond the fold-to-fold spread"}
     res10 = uncertainty_at_error_rate(err, 0.10)
     res20 = uncertainty_at_error_rate(err, 0.20)
     c90 = t32["c90"][-1] if "c90" in t32 else float("nan")
@@ -154,5 +167,6 @@ def evaluate(ctx) -> None:
         "calibration_uncertainty_90pct_vs_10pct_error_deg": [c90, res10],
         "mve_median_error_deg": float(np.median(merr)),
         "linear_median_error_deg": float(np.median(lin_err)),
+        "robustness_verdicts": verdicts,
         "linear_table_3_1_average": {f"u{u:g}": lin_t31[f"u{u:g}"][-1] for u in table_u},
     })
