@@ -55,15 +55,21 @@ def error_rate_over_time(ll: np.ndarray, y: np.ndarray) -> np.ndarray:
     return (ll.argmax(axis=1) != y[:, None]).mean(axis=0)
 
 
+def leads(ll: np.ndarray) -> np.ndarray:
+    """(n, T): how far the best model's log-likelihood leads the second's at every step
+    (ll is (n, M, T)); -inf after a trial's end (NaN in ``ll``)."""
+    top2 = np.sort(ll, axis=1)[:, -2:, :]          # NaN sorts last
+    lead = top2[:, 1] - top2[:, 0]
+    return np.where(np.isnan(lead), -np.inf, lead)
+
+
 def beta_rule(ll: np.ndarray, y: np.ndarray, betas: list[float], step_s: float = 0.01
               ) -> list[dict]:
     """For each beta: decide at the first step where the best model leads all others by at
     least beta. Latency (s from the perturbation's start), accuracy of the decisions made,
     the fraction of trials decided before they end, and the fraction decided correctly. Steps
     after a trial's end are NaN in ``ll`` and never decide."""
-    top2 = np.sort(ll, axis=1)[:, -2:, :]          # (n, 2, T); NaN sorts last
-    lead = top2[:, 1] - top2[:, 0]                 # (n, T); NaN after the trial's end
-    lead = np.where(np.isnan(lead), -np.inf, lead)
+    lead = leads(ll)
     best = np.where(np.isnan(ll), -np.inf, ll).argmax(axis=1)  # (n, T)
     out = []
     for b in betas:

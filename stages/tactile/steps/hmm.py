@@ -47,7 +47,7 @@ def hmm(ctx) -> None:
     import numpy as np
     from safetensors.numpy import save_file
 
-    from stages.tactile.hmm_experiment import beta_rule, error_rate_over_time, sectors
+    from stages.tactile.hmm_experiment import beta_rule, error_rate_over_time, leads, sectors
     from stages.tactile.prep import object_angle
     from stages.tactile.steps.io import read_table, write_table
 
@@ -111,10 +111,7 @@ def hmm(ctx) -> None:
                        else np.full((n_sec, t_steps), np.nan) for s in range(n_sec)])
     np.save(ctx.out / "traces.npy", traces.astype(np.float64))
     betas = beta_rule(ll_all, y, list(h["betas"]), step_s)
-    top2 = np.sort(np.where(np.isnan(ll_all), -np.inf, ll_all), axis=1)[:, -2:]
-    with np.errstate(invalid="ignore"):
-        lead_max = np.nanmax(np.where(np.isfinite(top2[:, 1]), top2[:, 1] - top2[:, 0],
-                                      np.nan), axis=1)  # the largest lead each trial reaches
+    lead_max = leads(ll_all).max(axis=1)  # the largest lead each trial reaches
     write_table(ctx.out / "beta.parquet", {k: [b[k] for b in betas] for k in betas[0]})
     write_table(ctx.out / "predictions.parquet", {
         "trial_id": idx["trial_id"], "session_file": idx["session_file"], "fold": fold_of,

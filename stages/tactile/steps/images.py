@@ -20,8 +20,9 @@ def image_frames(ctx, sel: dict, base) -> tuple[list, dict, list]:
     """The electrode changes behind the images: per selected trial and sensor, the (steps, 19)
     frames of the last ``tactile.images.steps`` frames up to the release (or the motion's end,
     ``tactile.images.window_end``), the index rows (trial, session file, fold, sensor, step,
-    label angle, sin, cos) in the order images.npy holds them, and per trial the baseline rows
-    of its frames (a slice). tactile.linear uses the same frames."""
+    label angle, sin, cos) in the order images.npy holds them, and per trial its row in the
+    baseline's trials table and the baseline rows of its frames (a slice). tactile.linear uses
+    the same frames."""
     import numpy as np
 
     from stages.tactile.steps.io import load, read_table
@@ -49,8 +50,8 @@ def image_frames(ctx, sel: dict, base) -> tuple[list, dict, list]:
             raise MFMError(f"tactile.images@{P}: {sel['session_file'][j]} trial "
                            f"{sel['trial_id'][j]} has {end} frames up to the window's end, "
                            f"fewer than {steps} (tactile.baseline.{P}.lead_s too short?)")
-        spans.append(slice(a + end - steps, a + end))
-        block = d_el[spans[-1]]  # (steps, 2, 19)
+        spans.append((r, slice(a + end - steps, a + end)))
+        block = d_el[spans[-1][1]]  # (steps, 2, 19)
         for s in range(2):
             frames.append(block[:, s, :])
             n = steps
@@ -71,13 +72,11 @@ def shear_coverage(ctx, sel: dict, base, spans: list) -> dict:
 
     from stages.tactile.steps.io import load, read_table
 
-    rows = read_table(base / "trials.parquet")
+    speeds = read_table(base / "trials.parquet")["speed"]
     dw, t_rel = load(base, "delta_wrench", "t_rel")
-    key = {(f, int(t)): i for i, (f, t) in enumerate(zip(rows["session_file"], rows["trial_id"],
-                                                         strict=True))}
     out: dict[str, dict] = {}
-    for j, span in enumerate(spans):
-        speed = float(rows["speed"][key[(sel["session_file"][j], int(sel["trial_id"][j]))]])
+    for j, (r, span) in enumerate(spans):
+        speed = float(speeds[r])
         shear = np.hypot(dw[span, 0], dw[span, 1])
         final = max(float(sel["shear_change"][j]), 1e-9)
         o = out.setdefault(f"{speed:g}", {"frames": 0, "under": 0, "first_s": np.inf})
