@@ -83,16 +83,77 @@ def test_magnitudes_match_real_sensor_facts(angle):
     assert 900 <= min(high) and max(high) <= 1500
 
 
-def test_noise_at_rest_matches_its_parameter():
-    rng = np.random.default_rng(1)
+def rest_frames(seed, n=6000):
+    rng = np.random.default_rng(seed)
     model = BioTacModel(SensorInstance.draw(rng), ANGLES[0], rng)
-    n = 4000
     out = model.frames(np.zeros(n), np.zeros((n, 2)), np.zeros(n), np.zeros(n, bool))
-    e = out["electrodes"].astype(float)
-    # sample-to-sample differences remove the baseline and the slow drift
-    std = np.diff(e, axis=0).std(axis=0) / math.sqrt(2)
-    assert np.all(np.abs(std - P.noise_std) < 0.35)
+    return model, out["electrodes"].astype(float)
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_rest_noise_matches_real_sensors(seed):
+    """biotac.md 3, a resting electrode at 100 Hz: std 5.0-5.9 counts, lag-1 autocorrelation
+    0.46-0.56, sample-to-sample difference std 5.2-5.7 (the model lands inside these ranges)."""
+    _, e = rest_frames(seed)
+    e = e - e.mean(axis=0)
+    std = e.std(axis=0)
+    lag1 = (e[1:] * e[:-1]).mean(axis=0) / e.var(axis=0)
+    diff = np.diff(e, axis=0).std(axis=0)
+    assert 5.0 <= np.median(std) <= 5.9 and np.all((std > 4.5) & (std < 6.5))
+    assert 0.46 <= np.median(lag1) <= 0.56 and np.all((lag1 > 0.4) & (lag1 < 0.62))
+    assert 5.2 <= np.median(diff) <= 5.7
+    assert e.shape[1] == 19
+
+
+def test_rest_noise_continues_across_calls():
+    """A stream of one-sample calls carries the noise's state: the same autocorrelation."""
+    rng = np.random.default_rng(7)
+    model = BioTacModel(SensorInstance.draw(rng), ANGLES[0], rng)
+    e = np.array([model.frame(0.0, np.zeros(2), 0.0, False)["electrodes"] for _ in range(3000)],
+                 dtype=float)
+    e -= e.mean(axis=0)
+    lag1 = (e[1:] * e[:-1]).mean(axis=0) / e.var(axis=0)
+    assert 0.4 < np.median(lag1) < 0.6
+
+
+def test_baselines_in_the_real_range():
+    _, e = rest_frames(4, n=200)
     assert e.min() >= 1900 and e.max() <= 3400  # baselines of 2,000-3,300 counts
+
+
+def press_slopes(seed, angle, offset_mm=(0.0, 0.0)):
+    """A press from 0 to 6 N held 1 s at each of 31 levels, streamed through the whole model
+    (a sensor's gains, the lag, the noise); least-squares slopes of the raw counts against |F|
+    over 2-5 N, as measured on the real fingers."""
+    rng = np.random.default_rng(seed)
+    sensor = SensorInstance.draw(rng)
+    sensor.contact_offset_mm = np.asarray(offset_mm, dtype=float)
+    model = BioTacModel(sensor, angle, rng)
+    levels = np.linspace(0.0, 6.0, 31)
+    force = np.repeat(levels, 100)
+    out = model.frames(force, np.zeros((len(force), 2)), np.zeros(len(force)),
+                       np.ones(len(force), bool))
+    settled = np.tile(np.arange(100) >= 50, len(levels))  # past the viscoelastic creep
+    use = settled & (force >= 2.0) & (force <= 5.0)
+    raw = out["electrodes"][use].astype(float)
+    return np.polyfit(force[use], raw, 1)[0]
+
+
+# the dissertation's grasps put the contact on the tip (30 and 50 deg); the real presses landed
+# on the pad (the cylinder's underside): the sensitivity must hold at both
+CONTACTS = [(ANGLES[0], (0.0, 0.0)), (ANGLES[1], (0.0, 0.0)), (0.0, (0.0, -5.0))]
+
+
+@pytest.mark.parametrize("angle,offset", CONTACTS)
+@pytest.mark.parametrize("seed", [11, 12, 13])
+def test_press_sensitivity_matches_real_fingers(seed, angle, offset):
+    """biotac.md 3 (tolerance x1.5): the steepest electrode falls by 180-370 counts per N over
+    2-5 N, the sum of |slope| over the 19 electrodes is 1,100-2,000 counts per N, and no
+    electrode rises with force by more than 50 counts per N."""
+    slope = press_slopes(seed, angle, offset)
+    assert -370 * 1.5 <= slope.min() <= -180 / 1.5
+    assert 1100 / 1.5 <= np.abs(slope).sum() <= 2000 * 1.5
+    assert slope.max() <= 50 * 1.5
 
 
 def test_outputs_are_12_bit_counts_with_the_driver_layout():

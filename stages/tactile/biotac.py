@@ -61,24 +61,29 @@ class BioTacParams:
     """Constants of the model; the defaults are calibrated to the sensor facts of biotac.md."""
 
     # skin and fluid mechanics
-    indent_max_mm: float = 2.0        # fluid layer over the core is ~2-3 mm thick
-    indent_force_n: float = 3.0       # force scale of the saturating indentation
-    spread_mm: float = 4.2            # radius of the thinned patch around the contact
+    indent_mm_per_n: float = 1.0 / 3.0  # the skin's normal compliance: the testbed's fingertip
+    #                                     contact of 3000 N/m squeezes 5 N to about 1.7 mm
+    spread_mm: float = 5.5            # radius of the thinned patch around the contact
     facing_power: float = 2.0         # electrodes turned away from the contact feel less
     shear_gain: float = 1.1           # leading-side thinning per mm of skin shift
     shear_spread_mm: float = 5.0
     shear_force_scale_n: float = 2.0  # skin engagement grows with the normal load
     shift_carry: float = 0.35         # the pressed patch moves with the skin by this fraction
-    # impedance response (counts)
-    compress_max: float = 1350.0      # saturation of the impedance rise
-    compress_scale_mm: float = 1.1
+    # impedance response (counts): nearly proportional to the thinning until the skin bottoms
+    # out on the core, then flat (biotac.md 3: the counts fall 180-370 per N over 2-5 N while
+    # the largest change stays under about 1,500 counts up to 10.5 N)
+    compress_max: float = 1500.0      # the change when the fluid layer is pressed out
+    layer_mm: float = 1.5             # thinning at which the skin bottoms out on the core
+    knee_power: float = 6.0           # how sharply it bottoms out (a larger power: a harder stop)
     bulge_max: float = 420.0          # a bulge is bounded by the fluid volume
     bulge_scale_mm: float = 0.8
     # viscoelastic lag: a fast part and a slow part with time constant tau
     fast_fraction: float = 0.7
     lag_tau_s: float = 0.08
-    # noise and drift (counts)
-    noise_std: float = 5.0
+    # noise and drift (counts): rest noise is an AR(1) process at 100 Hz (biotac.md 3: std
+    # 5.0-5.9 counts, lag-1 autocorrelation 0.46-0.56)
+    noise_std: float = 5.5            # stationary standard deviation
+    noise_lag1: float = 0.5           # correlation of one 10 ms sample with the next
     drift_std_per_s: float = 0.15
     # fluid pressure: 100 Pa per count, contact area ~1.5 cm^2
     pdc_pa_per_count: float = 100.0
@@ -165,9 +170,10 @@ def electrode_deformation(
     facing = np.clip(ELECTRODE_NORMALS @ n, 0.0, None) ** params.facing_power
     loaded = force > 0.0
     f = np.where(loaded, force, 0.0)
-    # normal load: a pressed patch, carried partly along with the skin (which moves against
-    # the core opposite to the core's shift)
-    depth = params.indent_max_mm * (1.0 - np.exp(-f / params.indent_force_n))
+    # normal load: a pressed patch as deep as the skin's compliance makes it, carried partly
+    # along with the skin (which moves against the core opposite to the core's shift); the
+    # layer's bottoming out is in impedance_change
+    depth = params.indent_mm_per_n * f
     v = u[None, :, :] + params.shift_carry * shift_mm[:, None, :]
     press = depth[:, None] * np.exp(-(v * v).sum(2) / (2.0 * params.spread_mm**2))
     # tangential shift: the core's leading side thins, its trailing side bulges
@@ -179,12 +185,20 @@ def electrode_deformation(
     return out[0] if np.ndim(normal_force) == 0 else out
 
 
+def _bottom_out(x: np.ndarray, power: float) -> np.ndarray:
+    """x / (1 + x^power)^(1/power) for x >= 0: x for small x, 1 for large, a knee at 1."""
+    return x / (1.0 + x**power) ** (1.0 / power)
+
+
 def impedance_change(params: BioTacParams, deformation_mm: np.ndarray) -> np.ndarray:
-    """Counts from thinning: saturating rise for compression, smaller bounded fall for bulge."""
+    """Counts from thinning: a rise nearly proportional to the thinning that stops where the
+    skin bottoms out on the core; a smaller, bounded fall for a bulge."""
+    d = np.asarray(deformation_mm, dtype=float)
+    thin = np.clip(d, 0.0, None) / params.layer_mm
     return np.where(
-        deformation_mm >= 0.0,
-        _soft(deformation_mm, params.compress_scale_mm, params.compress_max),
-        _soft(deformation_mm, params.bulge_scale_mm, params.bulge_max),
+        d >= 0.0,
+        params.compress_max * _bottom_out(thin, params.knee_power),
+        _soft(d, params.bulge_scale_mm, params.bulge_max),
     )
 
 
@@ -204,6 +218,8 @@ class BioTacModel:
         self.slow = np.zeros(N_ELECTRODES)
         self.slow_pdc = 0.0
         self.drift = np.zeros(N_ELECTRODES)
+        # the rest noise's AR(1) state, drawn from its stationary distribution
+        self.noise = rng.normal(0.0, self.p.noise_std, N_ELECTRODES)
 
     def frames(self, normal_force: np.ndarray, core_shift_m: np.ndarray,
                slip_speed: np.ndarray, in_contact: np.ndarray) -> dict[str, np.ndarray]:
@@ -224,12 +240,17 @@ class BioTacModel:
         a = 1.0 - math.exp(-FRAME_S / p.lag_tau_s)
         slow = np.empty_like(inst)
         slow_pdc = np.empty(n)
-        y, yp = self.slow, self.slow_pdc
+        # rest noise: AR(1), x_k = rho x_(k-1) + sqrt(1 - rho^2) std e_k (stationary std = std)
+        rho = p.noise_lag1
+        innov = self.rng.normal(0.0, p.noise_std * math.sqrt(1.0 - rho * rho), (n, N_ELECTRODES))
+        noise = np.empty_like(inst)
+        y, yp, z = self.slow, self.slow_pdc, self.noise
         for k in range(n):
             y = y + a * (inst[k] - y)
             yp = yp + a * (pdc_inst[k] - yp)
-            slow[k], slow_pdc[k] = y, yp
-        self.slow, self.slow_pdc = y, yp
+            z = rho * z + innov[k]
+            slow[k], slow_pdc[k], noise[k] = y, yp, z
+        self.slow, self.slow_pdc, self.noise = y, yp, z
         change = p.fast_fraction * inst + (1.0 - p.fast_fraction) * slow
         steps = self.rng.normal(0.0, p.drift_std_per_s * math.sqrt(FRAME_S), (n, N_ELECTRODES))
         drift = self.drift + np.cumsum(steps, axis=0)
@@ -237,7 +258,7 @@ class BioTacModel:
         # raw counts fall as the impedance rises: a BioTac's electrodes rest at 2,000-3,300
         # counts and drop toward a few hundred under load (biotac.md 3: raw values span about
         # 260-3,470), so the impedance change is baseline - raw
-        e = s.baseline + drift - change + self.rng.normal(0.0, p.noise_std, (n, N_ELECTRODES))
+        e = s.baseline + drift - change + noise
         pdc = (s.pdc0 + p.fast_fraction * pdc_inst + (1 - p.fast_fraction) * slow_pdc
                + self.rng.normal(0.0, p.pdc_noise_std, n))
         burst = p.pac_counts_per_mm_s * slip * 1000.0
