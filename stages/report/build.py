@@ -198,6 +198,17 @@ def _chapter2(ctx, rep: Report, pub: dict, out: Path) -> None:
                        out / "figures" / "fig2_hmm_curves.png")
     body.append(("figure", "fig2_2b_sector_errors.png", "Figure 2.2b: HMM error rate per "
                  "30-degree sector at 500 ms (5 folds)."))
+    t = Table("sectors", "Figure 2.2b as numbers: errors per sector at 500 ms, averaged over "
+              "the folds, and the error rate (the text gives sector 8's 23% and 'at most 13% "
+              "for most sectors'; the figure's other values are not in the text)",
+              ["sector", "errors (mean over folds)", "test trials (mean)", "error rate",
+               "published"])
+    errs, trials = np.asarray(sec["errors_mean"], float), np.asarray(sec["trials_mean"], float)
+    for k, (err, n_t, rate) in enumerate(zip(errs, trials, rates, strict=True), 1):
+        published = (fmt(p["sector8_error_500ms"], 2, True) if k == 8
+                     else f"<= {fmt(p['most_sectors_max_error_500ms'], 2, True)} (most)")
+        t.add(str(k), fmt(err, 1), fmt(n_t, 1), fmt(float(rate), 2, True), published)
+    body.append(("table", t))
     body.append(("figure", "fig2_hmm_curves.png", "HMM error rate over time and log-likelihood "
                  "traces (2.3)."))
     _beta_curve(rep, body, m, p, out)
