@@ -14,7 +14,7 @@ from stages.dlo.controllers import (
     fvt_circle_velocity,
     velocity_profile,
 )
-from stages.dlo.stability import circle_criterion, loop_transfer, pi, pid
+from stages.dlo.stability import circle_criterion, loop_transfer, pd, pi, pid
 
 
 def test_ft_on_a_linear_spring_converges_to_the_reference_force():
@@ -192,3 +192,143 @@ def test_horn_wraps_tell_a_figure_eight_from_a_loop_round_both_horns():
     off = eight.copy()
     off[:, 0] = 0.5
     assert horn_wraps(off, horns) == [0.0, 0.0]
+
+
+# --- 4.4.3 in consistent units: per-joint couplings from the WAM's Jacobian -------------------
+
+def _fd_displacement(q, tool, d, i, h=1e-6):
+    """d . dp/dq_i by central differences of the reference (list-based) DH forward kinematics."""
+    from stages.sim.wam import dh_forward
+
+    def point(qq):
+        t = np.array(dh_forward(list(qq)))
+        return t[:3, 3] + t[:3, :3] @ np.asarray(tool)
+
+    qp, qm = np.array(q, float), np.array(q, float)
+    qp[i] += h
+    qm[i] -= h
+    return float(d @ (point(qp) - point(qm)) / (2 * h))
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_joint_coupling_against_finite_differences_and_the_controller(seed):
+    from stages.dlo.controllers import dls_joint_velocity
+    from stages.dlo.stability import joint_coupling
+    from stages.sim.wam import kinematics
+
+    rng = np.random.default_rng(seed)
+    q = rng.uniform(-1.0, 1.0, 7) + np.array([0, 0.8, 0, 1.8, 0, -1.0, 0])
+    tool = (0.0, 0.0, 0.18)
+    d = rng.normal(size=3)
+    d /= np.linalg.norm(d)
+    jac = kinematics(q, tool)[2]
+    a, b = joint_coupling(jac, d, damping=0.01)
+    # a_i: the hand's displacement along d per radian of joint i (and the torque per newton)
+    np.testing.assert_allclose(a, [_fd_displacement(q, tool, d, i) for i in range(7)],
+                               atol=1e-7)
+    # b: what the motion controller commands for a unit velocity along d, orientation held
+    qdot, _ = dls_joint_velocity(jac, d, np.zeros(3), damping=0.01)
+    np.testing.assert_allclose(b, qdot, atol=1e-12)
+    # the joints' shares of the loop gain sum to d^T J J^# d: 1 for an exact inverse
+    a0, b0 = joint_coupling(jac, d, damping=0.0)
+    assert (a0 * b0).sum() == pytest.approx(1.0, abs=1e-9)
+    assert (a * b).sum() == pytest.approx(1.0, abs=1e-2)
+    # and the couplings squared sum to d^T J_v J_v^T d (J J^T folded into the nonlinearity)
+    assert (a * a).sum() == pytest.approx(d @ jac[:3] @ jac[:3].T @ d)
+
+
+def test_per_joint_loop_is_eq_4_11_in_joint_units():
+    """One revolute joint, lever r, the DLO tangential: a = r (N m per N), b = 1 / r (rad per
+    m). In joint units a Cartesian C_f becomes C_f / r^2 (rad/s per N m) and k_max becomes
+    k_max r^2 (N m per rad); eq. 4.11 as printed with those is r^2 times G."""
+    km, j, b = 41.8, 1.3, 1.0
+    cv, (cfn, cfd) = pi(40.0, 200.0), pd(0.02, 6e-5)
+    for r in (0.1, 0.5, 1.2):
+        g = loop_transfer(km, j, b, cv, (cfn, cfd), gain=1.0, coupling=r * r)
+        h = loop_transfer(km, j, b, cv, (cfn / r**2, cfd))
+        for w in (0.05, 3.0, 110.0, 2000.0):
+            s = 1j * w
+            gv = np.polyval(g[0], s) / np.polyval(g[1], s)
+            hv = np.polyval(h[0], s) / np.polyval(h[1], s)
+            assert gv == pytest.approx(r * r * hv, rel=1e-9)
+        k_max = 4e5
+        ok_g = circle_criterion(*g, k_max)["stable"]
+        ok_h = circle_criterion(*h, k_max * r * r)["stable"]
+        assert ok_g == ok_h
+
+
+def test_task_rotation_recovers_the_frame():
+    from scipy.spatial.transform import Rotation
+
+    from stages.dlo.stability import task_rotation
+
+    rng = np.random.default_rng(5)
+    r_true = Rotation.random(random_state=3).as_matrix()
+    ang = np.linspace(0, 4, 200)
+    task = np.stack([0.28 * np.cos(ang), 0.07 + 0 * ang, 0.28 * np.sin(ang)], 1)  # a circle
+    base = task @ r_true.T + np.array([0.8, 0.1, 0.3])
+    r, resid = task_rotation(task, base)
+    np.testing.assert_allclose(r, r_true, atol=1e-9)
+    assert resid < 1e-9 and np.linalg.det(r) == pytest.approx(1.0)
+    r2, resid2 = task_rotation(task, base + rng.normal(0, 1e-3, base.shape))
+    assert resid2 < 3e-3 and np.abs(r2 - r_true).max() < 0.02
+
+
+def _joint_log(path, msgs):
+    from stages.logs import cdr
+    from stages.logs.mcap_io import RawLogWriter
+
+    with open(path, "wb") as f:
+        w = RawLogWriter(f, {"/wam/joint_states": "sensor_msgs/msg/JointState"})
+        for t, names, pos in msgs:
+            w.write("/wam/joint_states", t, cdr.joint_state(t, "wam", names, pos, pos, pos))
+        w.finish()
+
+
+def test_joint_states_read_in_the_arm_order_whatever_the_message_order(tmp_path):
+    from stages.dlo.logs import ARM_JOINTS, read_joint_states
+
+    names = list(reversed(ARM_JOINTS)) + ["finger"]
+    msgs = [(1_000_000 * k, names, [float(k + i) for i in range(8)]) for k in range(1, 4)]
+    _joint_log(tmp_path / "j.mcap", msgs)
+    js = read_joint_states(tmp_path / "j.mcap")
+    assert js["position"].shape == (3, 7)
+    np.testing.assert_allclose(js["position"][0], [1.0 + 6 - i for i in range(7)])
+
+
+@pytest.mark.parametrize("fault,expect", [
+    ("missing_joint", "joint state without wam_j7"),
+    ("nan", "non-finite joint position"),
+    ("backwards", "out of order"),
+    ("lengths", "7 joint names but 6 positions"),
+])
+def test_joint_state_faults_are_named(tmp_path, fault, expect):
+    from stages.dlo.logs import ARM_JOINTS, read_joint_states
+    from stages.logs.reader import LogError
+
+    names, pos = list(ARM_JOINTS), [0.1] * 7
+    msgs = [(1_000_000 * k, names, list(pos)) for k in range(1, 5)]
+    if fault == "missing_joint":
+        msgs[2] = (msgs[2][0], names[:6], pos[:6])
+    elif fault == "nan":
+        msgs[1][2][3] = float("nan")
+    elif fault == "backwards":
+        msgs[3] = (500_000, names, pos)
+    elif fault == "lengths":
+        msgs[2] = (msgs[2][0], names, pos[:6])
+    _joint_log(tmp_path / "bad.mcap", msgs)
+    with pytest.raises(LogError) as err:
+        read_joint_states(tmp_path / "bad.mcap")
+    text = str(err.value)
+    assert "bad.mcap" in text and "/wam/joint_states" in text and expect in text
+
+
+def test_a_log_without_joint_states_is_named(tmp_path):
+    from stages.dlo.logs import read_joint_states
+    from stages.logs.mcap_io import RawLogWriter
+    from stages.logs.reader import LogError
+
+    with open(tmp_path / "none.mcap", "wb") as f:
+        RawLogWriter(f, {}).finish()
+    with pytest.raises(LogError, match="no /wam/joint_states topic"):
+        read_joint_states(tmp_path / "none.mcap")

@@ -171,6 +171,19 @@ def test_dlo_quarantine_leaves_the_bad_run_out_and_says_so(dlo_ws, tmp_path):
     assert "ft-rope.mcap: file truncated" in r.stderr and "Traceback" not in r.stderr
 
 
+def test_dlo_stability_names_a_log_without_joint_states(dlo_ws, tmp_path):
+    """4.4.3's Jacobians come from the logged joint angles: a run without them fails by name."""
+    ws = copy_workspace(dlo_ws, tmp_path / "j")
+    path = ws.root / "data_raw" / "dlo" / "post" / "ft-rope.mcap"
+    stripped = tmp_path / "stripped.mcap"
+    rewrite_mcap(path, stripped, lambda topic, t, p: p, drop_topics=("/wam/joint_states",))
+    _replace_raw(path, stripped.read_bytes())
+    r = ws.mfm("run", *SMOKE_ARGS, check=False, timeout=600)
+    assert r.returncode == 1 and "stage dlo.stability failed: LogError:" in r.stderr
+    assert "ft-rope.mcap" in r.stderr and "no /wam/joint_states topic" in r.stderr
+    assert "Traceback" not in r.stderr
+
+
 def test_dlo_missing_expected_run(dlo_ws, tmp_path):
     ws = copy_workspace(dlo_ws, tmp_path / "m")
     (ws.root / "data_raw" / "dlo" / "post" / "fvt-rope.mcap").unlink()

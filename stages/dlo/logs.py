@@ -19,6 +19,8 @@ CONTROL = "/dlo/control"
 PHASE = "/dlo/phase"
 SHAPE = "/sim/dlo/shape"
 DEMO = "/demo/pose"
+JOINTS = "/wam/joint_states"
+ARM_JOINTS = tuple(f"wam_j{i}" for i in range(1, 8))
 
 
 def _whole(scan) -> None:
@@ -171,3 +173,45 @@ def read_demo(path: Path) -> dict:
     d["t"] = (d["stamp"] - d["stamp"][0]) / 1e9
     d["meta"] = dict(scan.metadata.get("demonstration", {}))
     return d
+
+
+def read_joint_states(path: Path, names: tuple[str, ...] = ARM_JOINTS) -> dict:
+    """The arm's joint positions from /wam/joint_states: ``stamp`` (n,) ns and ``position``
+    (n, len(names)) rad, columns in the order of ``names`` whatever order the messages use.
+    A missing topic, a message without one of the joints, unequal lengths or a non-finite
+    position is a LogError naming the file, the topic and the message's time."""
+    path = Path(path)
+    scan = scan_mcap(path, {JOINTS})
+    _whole(scan)
+    if JOINTS not in scan.topics:
+        raise LogError(path, f"no {JOINTS} topic (sensor_msgs/msg/JointState) in the log; "
+                       f"topics present: {sorted(scan.all_topics)}")
+    td = scan.topics[JOINTS]
+    if td.schema != "sensor_msgs/msg/JointState":
+        raise LogError(path, f"expected sensor_msgs/msg/JointState, found {td.schema}",
+                       topic=JOINTS)
+    msgs = decode_generic(td.schema, scan.schemas[td.schema], td.payloads)
+    stamp = np.empty(len(msgs), np.int64)
+    pos = np.empty((len(msgs), len(names)))
+    order, order_for = None, None
+    for k, m in enumerate(msgs):
+        stamp[k] = m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec
+        if list(m.name) != order_for:
+            missing = [n for n in names if n not in m.name]
+            if missing:
+                raise LogError(path, f"joint state without {', '.join(missing)}",
+                               topic=JOINTS, time_ns=int(stamp[k]))
+            order_for = list(m.name)
+            order = [order_for.index(n) for n in names]
+        if len(m.position) != len(m.name):
+            raise LogError(path, f"{len(m.name)} joint names but {len(m.position)} positions",
+                           topic=JOINTS, time_ns=int(stamp[k]))
+        pos[k] = np.asarray(m.position, float)[order]
+    if len(stamp) < 2:
+        raise LogError(path, "fewer than two joint states", topic=JOINTS)
+    _check_times(path, JOINTS, stamp, "joint states (header stamps)")
+    bad = np.flatnonzero(~np.isfinite(pos).all(axis=1))
+    if len(bad):
+        raise LogError(path, "non-finite joint position (expected finite angles)", topic=JOINTS,
+                       time_ns=int(stamp[bad[0]]))
+    return {"stamp": stamp, "position": pos, "names": names}

@@ -626,23 +626,39 @@ def _chapter4(ctx, rep: Report, pub: dict, out: Path) -> None:
            "a completed figure-eight", reading)
     rep.numbers["cleat"] = {"ours": cleat, "published": pub["cleat"]}
     body.append(("table", tc))
-    ts = Table("stability", "Absolute stability (circle criterion, eq. 4.10-4.11; "
-               f"k_max = EA/L0 = {stab['k_max_n_per_m']:.3g} N/m)",
-               ["joint", "PD: stable", "PD: min Re H", "PID: stable", "PID: min Re H",
-                "P as run: stable", "published"])
-    for j, r in stab["joints"].items():
-        pr = r.get("P_as_run", {})
-        ts.add(j, fmt(r["PD"]["stable"]), f"{r['PD']['min_real']:.3g}",
-               fmt(r["PID"]["stable"]), f"{r['PID']['min_real']:.3g}",
-               fmt(pr.get("stable")) if pr else "-", "PD stable, PID not")
+    ts = Table("stability", "Absolute stability (circle criterion, eq. 4.10-4.11, per joint "
+               "with J J^T folded into the nonlinearity, at the joint configurations of the "
+               "post runs): k_max min Re G_i over frequency, worst configuration (stable if "
+               "> -1), and the share of configurations that pass",
+               ["DLO (k_max)", "joint", "ZN PD", "ZN PID", "controller as run", "published"])
+    for dlo, d in stab["dlos"].items():
+        g = d["gains"]["as_run"]
+        label = "P" if g["kd"] == 0 else "PD"
+        for j, r in d["joints"].items():
+            ts.add(f"{dlo.replace('_', ' ')} ({d['k_max_n_per_m']:.3g} N/m)", j,
+                   *(f"{r[c]['worst_kmax_re']:.3g} ({fmt(r[c]['stable_fraction'], 0, True)})"
+                     for c in ("PD", "PID", "as_run")),
+                   "PD stable, PID not" if dlo == "rope" else "-")
+        ts.add(f"{dlo.replace('_', ' ')}: verdict", "all", *(
+            "stable" if d["verdict"][c] else "not stable" for c in ("PD", "PID", "as_run")),
+            f"as run: {label}, k_P {g['kp']:.3g} m/s/N")
+    for row in stab.get("not_analysed", []):
+        ts.add(row["dlo"].replace("_", " "), "-", "not analysed: " + row["reason"], "", "", "")
     rep.numbers["stability"] = {"ours": stab, "published": pub["stability"]}
     body.append(("table", ts))
-    pd_all = all(r["PD"]["stable"] for r in stab["joints"].values())
-    pid_any = any(r["PID"]["stable"] for r in stab["joints"].values())
-    body.append(("text", f"Reading: PD absolutely stable on every joint: {fmt(pd_all)}; PID on "
-                 f"any joint: {fmt(pid_any)} (published: PD stable, PID not). The criterion is "
-                 "sufficient, not necessary: the P controller the simulated runs used (k_D "
-                 "off) fails it and still ran stably."))
+    rope = stab["dlos"]["rope"]
+    body.append(("text", "Reading: with the rope, ZN's PD absolutely stable on every joint: "
+                 f"{fmt(rope['verdict']['PD'])}; ZN's PID: {fmt(rope['verdict']['PID'])} "
+                 "(published: PD stable, PID not); the controller that ran: "
+                 f"{fmt(rope['verdict']['as_run'])}. The criterion is sufficient, not "
+                 "necessary. Units: the compensator is Cartesian (m/s per N) and the DLO's "
+                 "stiffness too (N/m); joint i alone carries a share a_i b_i of the Cartesian "
+                 "loop gain (a_i = (J_v^T d)_i, the torque per newton along the DLO; b_i the "
+                 "joint velocity the damped least-squares inverse commands per m/s along it; "
+                 "the shares sum to "
+                 f"{rope['gain_share_sum'][0]:.4f}-{rope['gain_share_sum'][1]:.4f} here) and "
+                 "sees the stiffness k a_i^2, so eq. 4.11 becomes Re G_i > -1/k_max with G_i = "
+                 "(a_i b_i K_m C_v C_f + a_i^2) / ((J s + B) + K_m C_v) / s (docs/dlo.md)."))
     body.append(("text", "Motor parameters: the gear ratios are the WAM's (openwam); the rotor "
                  "inertia, viscous friction and velocity-loop gains are estimates stated in "
                  "params.toml ([dlo.stability]), so the margins are indicative; the PID "
@@ -650,12 +666,13 @@ def _chapter4(ctx, rep: Report, pub: dict, out: Path) -> None:
                  "w -> 0)."))
 
     ny = np.load(ctx.input("dlo.stability", "nyquist.npz"))
-    j1 = next(iter(stab["joints"]))
-    figures.nyquist(ny["w"], {c: ny[f"{j1}/{c}/re"] + 1j * ny[f"{j1}/{c}/im"]
-                              for c in ("PD", "PID")}, stab["bound"],
+    j1 = next(iter(rope["joints"]))
+    figures.nyquist(ny["w"], {c: ny[f"rope/{j1}/{c}/re"] + 1j * ny[f"rope/{j1}/{c}/im"]
+                              for c in ("PD", "PID")}, -1.0 / rope["k_max_n_per_m"],
                     out / "figures" / "fig4_6_nyquist.png")
-    body.append(("figure", "fig4_6_nyquist.png", "Figure 4.6: Nyquist plot of H(jw) for the "
-                 "PD and PID force compensators (J1) against -1/k_max."))
+    body.append(("figure", "fig4_6_nyquist.png", f"Figure 4.6: Nyquist plot of G(jw) of {j1} "
+                 "(rope, its worst configuration) for ZN's PD and PID force compensators "
+                 "against -1/k_max."))
     ft = [n for n in ("ft-fishing_line", "ft-rope") if f"{n}/t" in fig]
     fvt = [n for n in ("fvt-fishing_line", "fvt-rope") if f"{n}/t" in fig]
     f_star = float(next(iter(table.values()))["f_star_n"]) if table else 12.5

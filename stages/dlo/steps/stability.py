@@ -1,16 +1,25 @@
-"""``dlo.stability``: the circle criterion of 4.4.3 for the WAM's four proximal joints.
+"""``dlo.stability``: the circle criterion of 4.4.3 for the WAM's four proximal joints, in
+consistent units, at the configurations the post runs went through.
 
-For each joint, H(s) of eq. 4.11 with the joint's reflected motor parameters (K_m, J, B), a PI
-motor velocity loop C_v and a force compensator C_f, PD or PID; the DLO is a static
-nonlinearity in the sector [0, k_max] with k_max = EA / L0 of the braided rope. The loop is
-absolutely stable if Re H(jw) > -1/k_max at every frequency (eq. 4.10).
+For each DLO (rope, fishing line) and joint, G_i(s) = (a_i b_i K_m C_v C_f + a_i^2) /
+((J s + B) + K_m C_v) / s (eq. 4.11 in joint units with J J^T folded into the nonlinearity,
+stages/dlo/stability.py), with the joint's reflected motor parameters (K_m, J, B), a PI motor
+velocity loop C_v and a Cartesian force compensator C_f (m/s per N); a_i and b_i from the
+WAM's Jacobian at joint angles logged in the DLO's FT and FVT runs (``configurations`` of them
+per run, after ``transient_s``) and the logged force's direction, brought into the base frame
+by the rotation that maps the logged task-frame grasp positions onto the joint encoders'. The
+DLO is a static nonlinearity in [0, k_max] with k_max = EA / L0 of that DLO. Absolutely
+stable where Re G_i(jw) > -1/k_max at every frequency (eq. 4.10), at every configuration.
 
-Gains: from the rope's Ziegler-Nichols probe recorded with the post task (K_u, T_u in the run's
-metadata): the PD compensator by ZN's PD rule (k_P = 0.8 K_u, k_D = k_P T_u / 8), the PID one
-by ZN's PID rule (k_P = 0.6 K_u, k_I = 1.2 K_u / T_u, k_D = 0.075 K_u T_u), the counterpart of
-the dissertation's pilot-study PID gains; also the P controller the runs used (k_D off).
-Outputs: stability.json (per joint and compensator:
-stable, the smallest Re H and its frequency, the bound) and nyquist.npz (w, Re H, Im H).
+Compensators, from the DLO's Ziegler-Nichols probe (K_u, T_u in its FT run's metadata): ZN's
+PD (k_P = 0.8 K_u, k_D = k_P T_u / 8), ZN's PID (k_P = 0.6 K_u, k_I = 1.2 K_u / T_u,
+k_D = 0.075 K_u T_u, the counterpart of the dissertation's pilot-study PID), and the
+controller that ran (the FT run's k_P, k_D; the FVT loop linearised about u_f = 0 is x* times
+its own gains, which the recording sets to the FT loop's: checked here).
+Outputs: stability.json (per DLO, compensator and joint: stable at every configuration, the
+fraction of configurations that pass, the worst k_max min Re G_i and its frequency; the
+couplings a_i, a_i b_i) and nyquist.npz (w, and per DLO/joint/compensator Re and Im of G_i at
+the joint's worst configuration for each compensator).
 """
 
 from __future__ import annotations
@@ -18,7 +27,9 @@ from __future__ import annotations
 from pipeline import MFMError, stage
 
 
-@stage("dlo.stability", inputs=["dlo.record@post"], params=["dlo.stability", "dlo.rope"],
+@stage("dlo.stability", inputs=["dlo.record@post"],
+       params=["dlo.stability", "dlo.rope", "dlo.fishing_line", "dlo.robot", "dlo.post",
+               "dlo.analysis"],
        outputs=["stability.json", "nyquist.npz"])
 def stability(ctx) -> None:
     import json
@@ -26,51 +37,144 @@ def stability(ctx) -> None:
 
     import numpy as np
 
-    from stages.dlo.logs import read_run
-    from stages.dlo.stability import circle_criterion, loop_transfer, pd, pi, pid
+    from stages.dlo.logs import read_joint_states, read_run
+    from stages.dlo.stability import (
+        circle_criterion,
+        joint_coupling,
+        loop_transfer,
+        pd,
+        pi,
+        pid,
+        task_rotation,
+    )
+    from stages.logs.reader import LogError
+    from stages.sim.wam import kinematics
 
     s = ctx.params.table("dlo.stability")
-    rope = ctx.params.table("dlo.rope")
-    path = ctx.input("dlo.record@post", "dlo/post") / "ft-rope.mcap"
-    if not path.exists():
-        raise MFMError(f"dlo.stability: {path} is missing (the FT run with the rope gives the "
-                       f"compensator gains)")
-    meta = read_run(path)["meta"]
-    ku, tu = float(meta["k_u"]), float(meta["t_u"])
-    kp, kd = 0.8 * ku, 0.8 * ku * tu / 8.0
-    ea = rope["youngs_modulus"] * math.pi * rope["diameter"] ** 2 / 4.0
-    k_max = ea / s["free_length"]
-    compensators = {"PD": pd(kp, kd), "PID": pid(0.6 * ku, 1.2 * ku / tu, 0.075 * ku * tu),
-                    "P_as_run": pd(float(meta["kp"]), float(meta["kd"]))}
+    robot = ctx.params.table("dlo.robot")
+    tool = (0.0, 0.0, robot["sensor_length"] + robot["hand_length"])
+    folder = ctx.input("dlo.record@post", "dlo/post")
     w = np.logspace(s["w_min_log10"], s["w_max_log10"], int(s["points"]))
-    result = {"k_max_n_per_m": k_max, "bound": -1.0 / k_max, "rope_ea_n": ea,
-              "gains": {"PD": {"kp": kp, "kd": kd},
-                        "PID": {"kp": 0.6 * ku, "ki": 1.2 * ku / tu, "kd": 0.075 * ku * tu},
-                        "P_as_run": {"kp": float(meta["kp"]), "kd": float(meta["kd"])}},
-              "joints": {}}
+    names = list(s["joints"])
+    index = [int(n[1:]) - 1 for n in names]
+    result = {"method": "eq. 4.11 per joint, J J^T folded into the nonlinearity "
+                        "(stages/dlo/stability.py)", "dlos": {}, "not_analysed": []}
     arrays = {"w": w}
-    for j, name in enumerate(s["joints"]):
-        n = s["gear_ratio"][j]
-        km = s["torque_constant"][j] * n
-        jj = s["rotor_inertia"][j] * n * n + s["link_inertia"][j]
-        b = s["viscous_friction"][j]
-        cv = pi(s["velocity_kp"][j], s["velocity_ki"][j])
-        row = {"K_m": km, "J": jj, "B": b}
-        for cname, cf in compensators.items():
-            num, den = loop_transfer(km, jj, b, cv, cf)
-            res = circle_criterion(num, den, k_max, w)
-            row[cname] = {"stable": res["stable"], "min_real": res["min_real"],
-                          "at_w_rad_s": res["at_w"]}
-            arrays[f"{name}/{cname}/re"] = res["h"].real
-            arrays[f"{name}/{cname}/im"] = res["h"].imag
-        result["joints"][name] = row
-        ctx.log.info("%s: PD %s (min Re H %.3g), PID %s (min Re H %.3g), bound %.3g", name,
-                     "stable" if row["PD"]["stable"] else "NOT absolutely stable",
-                     row["PD"]["min_real"], "stable" if row["PID"]["stable"] else
-                     "NOT absolutely stable", row["PID"]["min_real"], -1.0 / k_max)
+    # the rope is the dissertation's case (its k_max is the rope's): its FT run must read;
+    # another DLO's damaged run is left out under dlo.analysis.on_bad_run = "quarantine"
+    quarantine = ctx.params["dlo.analysis.on_bad_run"] == "quarantine"
+    dlos = list(ctx.params["dlo.post.dlos"])
+    if "rope" not in dlos:
+        raise MFMError("dlo.stability: dlo.post.dlos has no \"rope\" (4.4.3 analyses the "
+                       "braided rope's k_max)")
+    for dlo in sorted(dlos, key=lambda x: x != "rope"):
+        ft_path = folder / f"ft-{dlo}.mcap"
+        try:
+            if not ft_path.exists():
+                raise MFMError(f"dlo.stability: {ft_path} is missing (the FT run with the "
+                               f"{dlo} gives the compensator gains and the configurations)")
+            paths = [ft_path] + [p for p in [folder / f"fvt-{dlo}.mcap"] if p.exists()]
+            logs = [(p, read_run(p), read_joint_states(p)) for p in paths]
+        except (LogError, MFMError) as exc:
+            if dlo == "rope" or not quarantine:
+                raise
+            ctx.log.warning("dlo.stability: %s left out: %s", dlo, exc)
+            result["not_analysed"].append({"dlo": dlo, "reason": "a damaged or missing run "
+                                           "(see dlo.analysis's quarantine list)"})
+            continue
+        meta = logs[0][1]["meta"]
+        ku, tu = float(meta["k_u"]), float(meta["t_u"])
+        props = ctx.params.table(f"dlo.{dlo}")
+        ea = props["youngs_modulus"] * math.pi * props["diameter"] ** 2 / 4.0
+        free_length = float(meta["free_length_m"])
+        k_max = ea / free_length
+        gains = {"PD": {"kp": 0.8 * ku, "kd": 0.8 * ku * tu / 8.0},
+                 "PID": {"kp": 0.6 * ku, "ki": 1.2 * ku / tu, "kd": 0.075 * ku * tu},
+                 "as_run": {"kp": float(meta["kp"]), "kd": float(meta["kd"])}}
+        comps = {"PD": pd(gains["PD"]["kp"], gains["PD"]["kd"]),
+                 "PID": pid(gains["PID"]["kp"], gains["PID"]["ki"], gains["PID"]["kd"]),
+                 "as_run": pd(gains["as_run"]["kp"], gains["as_run"]["kd"])}
+        configs, run_rows = [], []
+        for path, run, js in logs:
+            m = run["meta"]
+            if m["controller"] == "FVT":
+                # the FVT loop linearised about u_f = 0: x* (k_P + k_D s)
+                lin = {k: float(m["speed_m_s"]) * float(m[k]) for k in ("kp", "kd")}
+                if not all(math.isclose(lin[k], gains["as_run"][k], rel_tol=1e-6, abs_tol=1e-12)
+                           for k in lin):
+                    raise MFMError(f"dlo.stability: {path.name}: the FVT loop linearised "
+                                   f"(x* k_P = {lin['kp']:.4g}, x* k_D = {lin['kd']:.4g}) is "
+                                   f"not the FT run's ({gains['as_run']['kp']:.4g}, "
+                                   f"{gains['as_run']['kd']:.4g}); this analysis assumes it is")
+            k = np.searchsorted(js["stamp"], run["stamp"])
+            k = np.clip(k, 0, len(js["stamp"]) - 1)
+            if not np.array_equal(js["stamp"][k], run["stamp"]):
+                raise MFMError(f"dlo.stability: {path.name}: /wam/joint_states does not carry "
+                               f"a sample at every control step (expected equal stamps)")
+            q = js["position"][k]
+            base = np.array([kinematics(qq, tool)[0] for qq in q])
+            rot, resid = task_rotation(run["grasp_position"], base)
+            use = np.flatnonzero(run["t"] >= float(s["transient_s"]))
+            if len(use) == 0:
+                raise MFMError(f"dlo.stability: {path.name} ends before transient_s = "
+                               f"{s['transient_s']} s")
+            pick = use[np.linspace(0, len(use) - 1, int(s["configurations"])).round()
+                       .astype(int)]
+            for i in pick:
+                f = run["force"][i]
+                if np.linalg.norm(f) < 1e-9:
+                    continue
+                # the hand stretches the DLO by moving against its pull
+                d = -(rot @ f) / np.linalg.norm(f)
+                jac = kinematics(q[i], tool)[2]
+                configs.append(joint_coupling(jac, d, float(robot["dls_damping"])))
+            run_rows.append({"run": path.stem, "task_fit_residual_m": resid,
+                             "configurations": int(len(pick))})
+        a = np.array([c[0] for c in configs])
+        b = np.array([c[1] for c in configs])
+        dlo_out = {"k_max_n_per_m": k_max, "ea_n": ea, "free_length_m": free_length,
+                   "gains": gains, "runs": run_rows, "configurations": len(configs),
+                   "gain_share_sum": [float((a * b).sum(1).min()), float((a * b).sum(1).max())],
+                   "joints": {}}
+        for pos, (name, ji) in enumerate(zip(names, index, strict=True)):
+            # the motor parameters are lists parallel to `joints`; ji is the Jacobian's column
+            n = s["gear_ratio"][pos]
+            km = s["torque_constant"][pos] * n
+            jj = s["rotor_inertia"][pos] * n * n + s["link_inertia"][pos]
+            bb = s["viscous_friction"][pos]
+            cv = pi(s["velocity_kp"][pos], s["velocity_ki"][pos])
+            row = {"K_m": km, "J": jj, "B": bb,
+                   "a_m": [float(np.abs(a[:, ji]).min()), float(np.abs(a[:, ji]).max())],
+                   "gain_share": [float((a[:, ji] * b[:, ji]).min()),
+                                  float((a[:, ji] * b[:, ji]).max())]}
+            for cname, cf in comps.items():
+                worst, passed = None, 0
+                for c in range(len(configs)):
+                    num, den = loop_transfer(km, jj, bb, cv, cf, gain=a[c, ji] * b[c, ji],
+                                             coupling=a[c, ji] ** 2)
+                    res = circle_criterion(num, den, k_max, w)
+                    passed += res["stable"]
+                    if worst is None or res["min_real"] < worst["min_real"]:
+                        worst = res
+                row[cname] = {"stable": passed == len(configs),
+                              "stable_fraction": passed / len(configs),
+                              "worst_kmax_re": worst["min_real"] * k_max,
+                              "at_w_rad_s": worst["at_w"]}
+                arrays[f"{dlo}/{name}/{cname}/re"] = worst["h"].real
+                arrays[f"{dlo}/{name}/{cname}/im"] = worst["h"].imag
+            dlo_out["joints"][name] = row
+            ctx.log.info("%s %s: PD %s, PID %s, as run %s (worst k_max Re G %.3g / %.3g / "
+                         "%.3g; stable if > -1)", dlo, name, *(
+                             "stable" if row[c]["stable"] else "NOT" for c in comps),
+                         *(row[c]["worst_kmax_re"] for c in comps))
+        dlo_out["verdict"] = {c: all(r[c]["stable"] for r in dlo_out["joints"].values())
+                              for c in comps}
+        result["dlos"][dlo] = dlo_out
     (ctx.out / "stability.json").write_text(json.dumps(result, indent=2, sort_keys=True) + "\n")
     with open(ctx.out / "nyquist.npz", "wb") as fh:
         np.savez(fh, **arrays)
-    ctx.metrics({"pd_stable_all": all(r["PD"]["stable"] for r in result["joints"].values()),
-                 "pid_stable_all": all(r["PID"]["stable"] for r in result["joints"].values()),
-                 "k_max_n_per_m": k_max})
+    v = {d: r["verdict"] for d, r in result["dlos"].items()}
+    ctx.metrics({"pd_stable_all": all(x["PD"] for x in v.values()),
+                 "pid_stable_all": all(x["PID"] for x in v.values()),
+                 "as_run_stable_all": all(x["as_run"] for x in v.values()),
+                 "k_max_rope_n_per_m": result["dlos"]["rope"]["k_max_n_per_m"]})
