@@ -41,6 +41,17 @@ def _check_times(path: Path, topic: str, stamps: np.ndarray, what: str,
                        time_ns=int(stamps[bad[0] + 1]))
 
 
+def _topic(path: Path, scan, topic: str, schema: str):
+    """The topic's messages, or a LogError: the topic is absent, or of another type."""
+    if topic not in scan.topics:
+        raise LogError(path, f"no {topic} topic ({schema}) in the log; topics present: "
+                       f"{sorted(scan.all_topics)}")
+    td = scan.topics[topic]
+    if td.schema != schema:
+        raise LogError(path, f"expected {schema}, found {td.schema}", topic=topic)
+    return td
+
+
 def read_run(path: Path) -> dict:
     """One controller run: the TensionControl fields (t in s from the first message), the
     phase names and boundaries, and the run's metadata.
@@ -54,13 +65,7 @@ def read_run(path: Path) -> dict:
     path = Path(path)
     scan = scan_mcap(path, {CONTROL, PHASE, SHAPE})
     _whole(scan)
-    if CONTROL not in scan.topics:
-        raise LogError(path, f"no {CONTROL} topic (mfm_msgs/msg/TensionControl) in the log; "
-                       f"topics present: {sorted(scan.all_topics)}")
-    td = scan.topics[CONTROL]
-    if td.schema != "mfm_msgs/msg/TensionControl":
-        raise LogError(path, f"expected mfm_msgs/msg/TensionControl, found {td.schema}",
-                       topic=CONTROL)
+    td = _topic(path, scan, CONTROL, "mfm_msgs/msg/TensionControl")
     data = decode_tension_control(td.payloads)
     if data is None:
         raise LogError(path, "messages of unequal length (expected the fixed layout of "
@@ -183,13 +188,7 @@ def read_joint_states(path: Path, names: tuple[str, ...] = ARM_JOINTS) -> dict:
     path = Path(path)
     scan = scan_mcap(path, {JOINTS})
     _whole(scan)
-    if JOINTS not in scan.topics:
-        raise LogError(path, f"no {JOINTS} topic (sensor_msgs/msg/JointState) in the log; "
-                       f"topics present: {sorted(scan.all_topics)}")
-    td = scan.topics[JOINTS]
-    if td.schema != "sensor_msgs/msg/JointState":
-        raise LogError(path, f"expected sensor_msgs/msg/JointState, found {td.schema}",
-                       topic=JOINTS)
+    td = _topic(path, scan, JOINTS, "sensor_msgs/msg/JointState")
     msgs = decode_generic(td.schema, scan.schemas[td.schema], td.payloads)
     stamp = np.empty(len(msgs), np.int64)
     pos = np.empty((len(msgs), len(names)))
