@@ -332,3 +332,14 @@ def test_a_log_without_joint_states_is_named(tmp_path):
         RawLogWriter(f, {}).finish()
     with pytest.raises(LogError, match="no /wam/joint_states topic"):
         read_joint_states(tmp_path / "none.mcap")
+
+
+def test_near_limits_counts_samples_and_closest_approach():
+    from stages.dlo.analysis import near_limits
+
+    limits = np.array([[-1.0, 1.0], [-2.0, 0.5]])
+    q = np.array([[0.0, 0.0], [0.99, 0.0], [0.0, 0.49], [0.0, 0.6], [-0.5, -1.0]])
+    r = near_limits(q, limits, margin_rad=0.02)
+    assert r["any_fraction"] == pytest.approx(3 / 5)
+    np.testing.assert_allclose(r["fraction"], [1 / 5, 2 / 5])
+    np.testing.assert_allclose(r["closest_rad"], [0.01, -0.1])   # beyond the limit: negative

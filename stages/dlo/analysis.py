@@ -77,3 +77,16 @@ def is_figure_eight(wraps: list[float], at_least_deg: float = 90.0) -> bool:
     """Both horns wrapped at least ``at_least_deg``, in opposite senses."""
     return (len(wraps) == 2 and min(abs(w) for w in wraps) >= at_least_deg
             and wraps[0] * wraps[1] < 0)
+
+
+def near_limits(q: np.ndarray, limits: np.ndarray, margin_rad: float) -> dict:
+    """How often each joint comes within ``margin_rad`` of a limit: ``any_fraction`` (of the
+    samples, any joint), per joint ``fraction`` and the closest approach ``closest_rad`` (negative
+    beyond the limit), for joint angles q (n, joints) and limits (joints, 2)."""
+    q = np.atleast_2d(np.asarray(q, float))
+    lim = np.asarray(limits, float)
+    room = np.minimum(q - lim[:, 0], lim[:, 1] - q)       # distance to the nearer limit
+    near = room < margin_rad
+    return {"any_fraction": float(near.any(axis=1).mean()),
+            "fraction": near.mean(axis=0).tolist(),
+            "closest_rad": room.min(axis=0).tolist()}

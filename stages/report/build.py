@@ -626,6 +626,23 @@ def _chapter4(ctx, rep: Report, pub: dict, out: Path) -> None:
            "a completed figure-eight", reading)
     rep.numbers["cleat"] = {"ours": cleat, "published": pub["cleat"]}
     body.append(("table", tc))
+    lim_path = src / "joint_limits.json"
+    if lim_path.exists():
+        lim = _json(lim_path)
+        tl = Table("joint_limits", "Diagnostics: how often a joint of the arm came within "
+                   f"{next(iter(lim.values()))['margin_deg']:g} deg of its limit (a joint on "
+                   "its limit is not moving as the controller commands, and its impulses reach "
+                   "the wrist sensor)", ["run", "steps with a joint near a limit",
+                                         "joints near a limit (share of steps)",
+                                         "closest approach"])
+        for name, row in lim.items():
+            near = ", ".join(f"J{i + 1} {fmt(f, 2, True)}" for i, f in
+                             enumerate(row["fraction"]) if f > 0) or "none"
+            k = int(np.argmin(row["closest_deg"]))
+            tl.add(name, fmt(row["any_fraction"], 2, True), near,
+                   f"J{k + 1} {row['closest_deg'][k]:.1f} deg")
+        rep.numbers["joint_limits"] = lim
+        body.append(("table", tl))
     ts = Table("stability", "Absolute stability (circle criterion, eq. 4.10-4.11, per joint "
                "with J J^T folded into the nonlinearity, at the joint configurations of the "
                "post runs): k_max min Re G_i over frequency, worst configuration (stable if "

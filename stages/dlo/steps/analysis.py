@@ -127,16 +127,19 @@ def expected_runs(controllers: list[str], dlos: list[str]) -> list[str]:
 
 @stage("dlo.analysis", inputs=["dlo.record@post", "dlo.record@cleat"],
        params=["dlo.analysis", "dlo.post.controllers", "dlo.post.dlos"],
-       outputs=["table41.json", "cleat.json", "figures.npz", "quarantined.json"])
+       outputs=["table41.json", "cleat.json", "figures.npz", "quarantined.json",
+                "joint_limits.json"])
 def analysis(ctx) -> None:
     """Table 4.1, the per-axis FT errors, the FVT internals and the figures' data."""
     import json
+    import math
 
     import numpy as np
 
-    from stages.dlo.analysis import horn_wraps, is_figure_eight, offset_angle_deg
-    from stages.dlo.logs import read_run
+    from stages.dlo.analysis import horn_wraps, is_figure_eight, near_limits, offset_angle_deg
+    from stages.dlo.logs import read_joint_states, read_run
     from stages.logs.reader import LogError
+    from stages.sim.wam import LIMITS
 
     a = ctx.params.table("dlo.analysis")
     folder = ctx.input("dlo.record@post", "dlo/post")
@@ -153,7 +156,7 @@ def analysis(ctx) -> None:
         ctx.log.warning("quarantined %s: %s", name, message)
         quarantined.append({"run": name, "reason": what})
 
-    runs = {}
+    runs, joints = {}, {}
     for name in expected:
         path = folder / f"{name}.mcap"
         if not path.exists():
@@ -163,7 +166,9 @@ def analysis(ctx) -> None:
             continue
         try:
             runs[name] = read_run(path)
+            joints[name] = read_joint_states(path)
         except LogError as e:
+            runs.pop(name, None)
             bad(name, str(e), e.what)
     if not runs:
         raise MFMError(f"dlo.analysis: no usable controller log in {folder} (expected "
@@ -198,6 +203,7 @@ def analysis(ctx) -> None:
         raise MFMError(f"dlo.analysis: {cleat_path} is missing (the cleat task's FVT run)")
     try:
         crun = read_run(cleat_path)
+        joints["cleat"] = read_joint_states(cleat_path)
     except LogError as e:  # the task's only run: nothing to report without it, in any mode
         raise MFMError(f"dlo.analysis: {e} (the cleat task has this one run, so it cannot be "
                        f"quarantined)") from None
@@ -224,6 +230,17 @@ def analysis(ctx) -> None:
         # the outcome, from the log (the run's metadata says the same, as recorded)
         cleat["horn_wrap_deg"] = cleat["horn_wrap_after_deg"].get(crun["phases"][-1], [])
         cleat["figure_eight"] = is_figure_eight(cleat["horn_wrap_deg"])
+    # how close the arm came to its joint limits, per run (a joint on its limit sends every
+    # limit impulse to the wrist sensor, and its motion is not the controller's)
+    margin = math.radians(a["limit_margin_deg"])
+    limits = {name: {"margin_deg": a["limit_margin_deg"], **near_limits(
+        js["position"], np.asarray(LIMITS, float), margin)} for name, js in joints.items()}
+    for name, row in limits.items():
+        row["closest_deg"] = [math.degrees(x) for x in row.pop("closest_rad")]
+        ctx.log.info("%s: a joint within %.1f deg of a limit in %.1f %% of the steps", name,
+                     a["limit_margin_deg"], 100 * row["any_fraction"])
+    (ctx.out / "joint_limits.json").write_text(json.dumps(limits, indent=2, sort_keys=True)
+                                               + "\n")
     (ctx.out / "cleat.json").write_text(json.dumps(cleat, indent=2, sort_keys=True) + "\n")
     (ctx.out / "table41.json").write_text(json.dumps(table, indent=2, sort_keys=True) + "\n")
     (ctx.out / "quarantined.json").write_text(json.dumps(quarantined, indent=2) + "\n")
@@ -232,5 +249,7 @@ def analysis(ctx) -> None:
     metrics = {f"{name}.{k}": v for name, row in table.items() for k, v in row.items()
                if isinstance(v, float)}
     metrics.update({f"cleat.{k}": v for k, v in cleat.items() if isinstance(v, float)})
+    metrics.update({f"{name}.near_limit_fraction": row["any_fraction"]
+                    for name, row in limits.items()})
     metrics["quarantined_runs"] = quarantined
     ctx.metrics(metrics)

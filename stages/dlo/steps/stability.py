@@ -28,8 +28,9 @@ from pipeline import MFMError, stage
 
 
 @stage("dlo.stability", inputs=["dlo.record@post"],
-       params=["dlo.stability", "dlo.rope", "dlo.fishing_line", "dlo.robot", "dlo.post",
-               "dlo.analysis"],
+       params=["dlo.stability", "dlo.rope", "dlo.fishing_line", "dlo.robot.sensor_length",
+               "dlo.robot.hand_length", "dlo.robot.dls_damping", "dlo.post.dlos",
+               "dlo.analysis.on_bad_run"],
        outputs=["stability.json", "nyquist.npz"])
 def stability(ctx) -> None:
     import json
@@ -51,8 +52,7 @@ def stability(ctx) -> None:
     from stages.sim.wam import kinematics
 
     s = ctx.params.table("dlo.stability")
-    robot = ctx.params.table("dlo.robot")
-    tool = (0.0, 0.0, robot["sensor_length"] + robot["hand_length"])
+    tool = (0.0, 0.0, ctx.params["dlo.robot.sensor_length"] + ctx.params["dlo.robot.hand_length"])
     folder = ctx.input("dlo.record@post", "dlo/post")
     w = np.logspace(s["w_min_log10"], s["w_max_log10"], int(s["points"]))
     names = list(s["joints"])
@@ -127,7 +127,7 @@ def stability(ctx) -> None:
                 # the hand stretches the DLO by moving against its pull
                 d = -(rot @ f) / np.linalg.norm(f)
                 jac = kinematics(q[i], tool)[2]
-                configs.append(joint_coupling(jac, d, float(robot["dls_damping"])))
+                configs.append(joint_coupling(jac, d, float(ctx.params["dlo.robot.dls_damping"])))
             run_rows.append({"run": path.stem, "task_fit_residual_m": resid,
                              "configurations": int(len(pick))})
         a = np.array([c[0] for c in configs])
