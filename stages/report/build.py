@@ -659,15 +659,25 @@ def _chapter4(ctx, rep: Report, pub: dict, out: Path) -> None:
         ts.add(f"{dlo.replace('_', ' ')}: verdict", "all", *(
             "stable" if d["verdict"][c] else "not stable" for c in ("PD", "PID", "as_run")),
             f"as run: {label}, k_P {g['kp']:.3g} m/s/N")
+        if "verdict_where_dominant" in d:
+            ts.add(f"{dlo.replace('_', ' ')}: verdict where diagonal dominance holds "
+                   f"({fmt(d['dominant_fraction'], 2, True)} of the configurations)", "all",
+                   *("stable" if d["verdict_where_dominant"][c] else "not stable"
+                     for c in ("PD", "PID", "as_run")), "")
     for row in stab.get("not_analysed", []):
         ts.add(row["dlo"].replace("_", " "), "-", "not analysed: " + row["reason"], "", "", "")
     rep.numbers["stability"] = {"ours": stab, "published": pub["stability"]}
     body.append(("table", ts))
     rope = stab["dlos"]["rope"]
-    body.append(("text", "Reading: with the rope, ZN's PD absolutely stable on every joint: "
-                 f"{fmt(rope['verdict']['PD'])}; ZN's PID: {fmt(rope['verdict']['PID'])} "
-                 "(published: PD stable, PID not); the controller that ran: "
-                 f"{fmt(rope['verdict']['as_run'])}. The criterion is sufficient, not "
+    body.append(("text", "Reading: with the rope, ZN's PD absolutely stable on every joint at "
+                 f"every configuration: {fmt(rope['verdict']['PD'])}, at those where 4.4.3's "
+                 "diagonal dominance holds (no joint's share a_i b_i negative): "
+                 f"{fmt(rope.get('verdict_where_dominant', {}).get('PD'))}; ZN's PID: "
+                 f"{fmt(rope['verdict']['PID'])} (published: PD stable, PID not); the "
+                 f"controller that ran: {fmt(rope['verdict']['as_run'])}. Where the damped "
+                 "least-squares inverse drives two joints against each other (a share below "
+                 "zero, another above one) the per-joint loops are not the system's and a "
+                 "failing joint there says little. The criterion is sufficient, not "
                  "necessary. Units: the compensator is Cartesian (m/s per N) and the DLO's "
                  "stiffness too (N/m); joint i alone carries a share a_i b_i of the Cartesian "
                  "loop gain (a_i = (J_v^T d)_i, the torque per newton along the DLO; b_i the "

@@ -17,9 +17,10 @@ k_D = 0.075 K_u T_u, the counterpart of the dissertation's pilot-study PID), and
 controller that ran (the FT run's k_P, k_D; the FVT loop linearised about u_f = 0 is x* times
 its own gains, which the recording sets to the FT loop's: checked here).
 Outputs: stability.json (per DLO, compensator and joint: stable at every configuration, the
-fraction of configurations that pass, the worst k_max min Re G_i and its frequency; the
-couplings a_i, a_i b_i) and nyquist.npz (w, and per DLO/joint/compensator Re and Im of G_i at
-the joint's worst configuration for each compensator).
+fraction of configurations that pass, stable at every configuration where 4.4.3's diagonal
+dominance holds (every joint's share a_i b_i >= 0), the worst k_max min Re G_i and its
+frequency; the couplings a_i, a_i b_i) and nyquist.npz (w, and per DLO/joint/compensator Re
+and Im of G_i at the joint's worst configuration for each compensator).
 """
 
 from __future__ import annotations
@@ -132,10 +133,15 @@ def stability(ctx) -> None:
                              "configurations": int(len(pick))})
         a = np.array([c[0] for c in configs])
         b = np.array([c[1] for c in configs])
+        # 4.4.3's diagonal dominance: every analysed joint moves with its own coupling (a share
+        # a_i b_i >= 0); where the inverse drives two joints against each other (shares of
+        # opposite sign, e.g. J1 and J3 with the wrist on a limit) the per-joint loops are not
+        # the system's, and the verdict is also given over the dominant configurations alone
+        dominant = ((a * b)[:, index] >= 0.0).all(axis=1)
         dlo_out = {"k_max_n_per_m": k_max, "ea_n": ea, "free_length_m": free_length,
                    "gains": gains, "runs": run_rows, "configurations": len(configs),
                    "gain_share_sum": [float((a * b).sum(1).min()), float((a * b).sum(1).max())],
-                   "joints": {}}
+                   "dominant_fraction": float(dominant.mean()), "joints": {}}
         for pos, (name, ji) in enumerate(zip(names, index, strict=True)):
             # the motor parameters are lists parallel to `joints`; ji is the Jacobian's column
             n = s["gear_ratio"][pos]
@@ -148,16 +154,18 @@ def stability(ctx) -> None:
                    "gain_share": [float((a[:, ji] * b[:, ji]).min()),
                                   float((a[:, ji] * b[:, ji]).max())]}
             for cname, cf in comps.items():
-                worst, passed = None, 0
+                worst, passed, passed_dominant = None, 0, 0
                 for c in range(len(configs)):
                     num, den = loop_transfer(km, jj, bb, cv, cf, gain=a[c, ji] * b[c, ji],
                                              coupling=a[c, ji] ** 2)
                     res = circle_criterion(num, den, k_max, w)
                     passed += res["stable"]
+                    passed_dominant += bool(res["stable"] and dominant[c])
                     if worst is None or res["min_real"] < worst["min_real"]:
                         worst = res
                 row[cname] = {"stable": passed == len(configs),
                               "stable_fraction": passed / len(configs),
+                              "stable_where_dominant": bool(passed_dominant == dominant.sum()),
                               "worst_kmax_re": worst["min_real"] * k_max,
                               "at_w_rad_s": worst["at_w"]}
                 arrays[f"{dlo}/{name}/{cname}/re"] = worst["h"].real
@@ -169,6 +177,9 @@ def stability(ctx) -> None:
                          *(row[c]["worst_kmax_re"] for c in comps))
         dlo_out["verdict"] = {c: all(r[c]["stable"] for r in dlo_out["joints"].values())
                               for c in comps}
+        dlo_out["verdict_where_dominant"] = {
+            c: all(r[c]["stable_where_dominant"] for r in dlo_out["joints"].values())
+            for c in comps}
         result["dlos"][dlo] = dlo_out
     (ctx.out / "stability.json").write_text(json.dumps(result, indent=2, sort_keys=True) + "\n")
     with open(ctx.out / "nyquist.npz", "wb") as fh:
