@@ -530,6 +530,72 @@ def _curves(tab: dict, x: str, y: str) -> dict:
 # -- Chapter 4 -----------------------------------------------------------------------------------
 
 
+def _ch4_claims(rep: Report, body: list, pc: dict, table: dict, fig) -> None:
+    """4.5.1.3's claims in words, as numbers from our runs."""
+    import numpy as np
+
+    t = Table("ch4_claims", pc["source"] + ": the claims in words, from our runs",
+              ["quantity", "ours", "published", "difference", "reading"])
+    f_star = {n: float(r["f_star_n"]) for n, r in table.items()}
+    for name in ("ft-fishing_line", "ft-rope"):
+        if name in table:
+            frac = abs(table[name]["force_error_mean_n"]) / f_star[name]
+            compare(rep, t, "ch4_claims", f"{name}: |mean error in |f|| / f*", frac,
+                    pc["ft_within_fraction"], "within 2 %: " + fmt(
+                        frac <= pc["ft_within_fraction"]), pct=True)
+    for ctl in ("FT", "FVT"):
+        rows = [table[n] for n in (f"{ctl.lower()}-fishing_line", f"{ctl.lower()}-rope")
+                if n in table]
+        if len(rows) < 2:
+            continue
+        mean = float(np.mean([r["force_error_mean_n"] for r in rows]))
+        std = float(np.mean([r["force_error_std_n"] for r in rows]))
+        pm, ps = pc["dlo_averaged_error"][ctl]
+        t.add(f"{ctl}: error in |f| averaged over both DLOs (N)", f"{mean:.2f} +- {std:.2f}",
+              f"{pm:.1f} +- {ps:.1f}", fmt(mean - pm, 2), "the mean of the two runs' means "
+              "and standard deviations")
+        rep.numbers.setdefault("ch4_claims", {})[f"{ctl}_dlo_averaged_error_n"] = {
+            "ours": [mean, std], "published": [pm, ps]}
+        frac = abs(mean) / float(np.mean([r["f_star_n"] for r in rows]))
+        compare(rep, t, "ch4_claims", f"{ctl}: |averaged mean error| / f*", frac,
+                pc["mean_error_below_fraction"], "under 1 %: " + fmt(
+                    frac < pc["mean_error_below_fraction"]), pct=True)
+    rises = {n: r["rise_time_95_s"] for n, r in table.items()}
+    slow = [f"{n} {fmt(x)} s" if math.isfinite(x) else f"{n} not reached"
+            for n, x in rises.items() if not (math.isfinite(x) and x < pc["rise_time_below_s"])]
+    longest = max((x for x in rises.values() if math.isfinite(x)), default=math.nan)
+    compare(rep, t, "ch4_claims", "longest 95 % rise time (s)", longest,
+            pc["rise_time_below_s"], "all under 0.7 s: " + (
+                "yes" if not slow else "no (" + ", ".join(slow) + ")"))
+    name = "fvt-fishing_line"
+    if f"{name}/angle_force_command_deg" in fig:
+        a_fc = np.asarray(fig[f"{name}/angle_force_command_deg"], float)
+        a_dc = np.asarray(fig[f"{name}/angle_desired_command_deg"], float)
+        keep = np.asarray(fig[f"{name}/t"], float) >= 1.0      # after the step
+        a_fc, a_dc = a_fc[keep], a_dc[keep]
+        near90 = fmt(float(np.mean(np.abs(a_fc - 90) <= 10)), 2, True)
+        compare(rep, t, "ch4_claims", "Figure 4.9b: angle(f_hat, x_hat), median (deg)",
+                float(np.median(a_fc)), pc["fig4_9_force_command_deg"],
+                f"within 10 deg of 90 in {near90} of the time (fishing line)", digits=1)
+        compare(rep, t, "ch4_claims", "Figure 4.9b: angle(x_hat*, x_hat), median (deg)",
+                float(np.median(a_dc)), pc["fig4_9_desired_command_deg"],
+                f"within 10 deg of 0 in {fmt(float(np.mean(a_dc <= 10)), 2, True)} of the "
+                "time (fishing line)", digits=1)
+    for ctl in ("FT", "FVT"):
+        a, b = table.get(f"{ctl.lower()}-fishing_line"), table.get(f"{ctl.lower()}-rope")
+        if not (a and b and math.isfinite(a["rise_time_95_s"])
+                and math.isfinite(b["rise_time_95_s"])):
+            continue
+        faster = "fishing_line" if a["rise_time_95_s"] < b["rise_time_95_s"] else "rope"
+        t.add(f"{ctl}: the faster-rising DLO", faster.replace("_", " "),
+              pc["faster_dlo"].replace("_", " "), "same" if faster == pc["faster_dlo"]
+              else "reversed", "the dissertation credits the line's lower mass and its "
+              "stiffness (E = 2.7 GPa); in ours the rope is nearly inextensible (EA 1.2e5 N: "
+              "the arm's compliance sets the loop) and the line a 780 N/m series spring "
+              "(EA/L), so stiffness favours the rope and only mass the line")
+    body.append(("table", t))
+
+
 def _chapter4(ctx, rep: Report, pub: dict, out: Path) -> None:
     import numpy as np
 
@@ -604,6 +670,7 @@ def _chapter4(ctx, rep: Report, pub: dict, out: Path) -> None:
             compare(rep, tr, "fig4_8", f"{name}: r(offset, inverse condition number)",
                     r["offset_vs_inv_cond_r"], None, "Figure 4.8's claim: they move together")
     body.append(("table", tr))
+    _ch4_claims(rep, body, pub["ch4_claims"], table, fig)
     tc = Table("cleat", pub["cleat"]["source"] + "; ours: the simulated figure-eight",
                ["phase", "ours (N)", "published (N)", "reading"])
     for ph in ("phase1", "phase4"):
