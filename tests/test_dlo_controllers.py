@@ -343,3 +343,37 @@ def test_near_limits_counts_samples_and_closest_approach():
     assert r["any_fraction"] == pytest.approx(3 / 5)
     np.testing.assert_allclose(r["fraction"], [1 / 5, 2 / 5])
     np.testing.assert_allclose(r["closest_rad"], [0.01, -0.1])   # beyond the limit: negative
+
+
+def test_derivative_filter_is_the_discrete_lowpassed_difference():
+    """Against scipy: y = lfilter([a, -a] / dt, [1, -(1 - a)], x), a = dt / (tau + dt), and the
+    attenuation at the Nyquist frequency a / (2 - a) of the raw difference's 2 / dt."""
+    from scipy.signal import lfilter
+
+    from stages.dlo.controllers import DerivativeFilter
+
+    dt, tau = 0.002, 0.00275
+    rng = np.random.default_rng(0)
+    x = np.concatenate([[0.0], rng.normal(size=400)])
+    filt = DerivativeFilter(dt, tau)
+    y = np.array([filt(v) for v in x])
+    a = dt / (tau + dt)
+    ref = lfilter(np.array([a, -a]) / dt, [1.0, -(1.0 - a)], x)
+    np.testing.assert_allclose(y, ref, atol=1e-9)
+    raw = DerivativeFilter(dt, 0.0)
+    alt = (-1.0) ** np.arange(2000)
+    yr = np.array([raw(v) for v in alt])
+    f2 = DerivativeFilter(dt, tau)
+    yf = np.array([f2(v) for v in alt])
+    assert np.abs(yr[-1]) == pytest.approx(2.0 / dt)
+    assert np.abs(yf[-1]) == pytest.approx(2.0 / dt * a / (2.0 - a), rel=1e-6)
+
+
+def test_pd_with_a_filtered_derivative_is_kp_plus_kd_s_over_1_plus_tau_s():
+    kp, kd, tau = 0.02, 6e-5, 0.003
+    num, den = pd(kp, kd, tau)
+    for w in (0.1, 50.0, 300.0, 1e4):
+        s = 1j * w
+        assert np.polyval(num, s) / np.polyval(den, s) == pytest.approx(
+            kp + kd * s / (1 + tau * s), rel=1e-12)
+    assert pd(kp, kd, 0.0)[0].tolist() == [kd, kp]

@@ -20,31 +20,56 @@ def limit_speed(v: np.ndarray, v_max: float) -> np.ndarray:
     return v if s <= v_max or s == 0.0 else v * (v_max / s)
 
 
+class DerivativeFilter:
+    """de/dt of a sampled signal: the backward difference through a first-order low-pass of
+    time constant ``tau`` (D(s) = s / (1 + tau s), discretised by backward Euler); ``tau`` = 0
+    is the raw difference. At 500 Hz the raw difference has its largest gain at the Nyquist
+    frequency (2 / dt), where it excites the arm-DLO chain's fast modes (docs/dlo.md)."""
+
+    def __init__(self, dt: float, tau: float = 0.0):
+        self.dt, self.tau = dt, tau
+        self.prev = None
+        self.value = None
+
+    def reset(self) -> None:
+        self.prev, self.value = None, None
+
+    def __call__(self, x):
+        x = np.asarray(x, dtype=float)
+        raw = np.zeros_like(x) if self.prev is None else (x - self.prev) / self.dt
+        self.prev = x
+        if self.value is None or self.tau <= 0.0:
+            self.value = raw
+        else:
+            self.value = self.value + self.dt / (self.tau + self.dt) * (raw - self.value)
+        return self.value
+
+
 class FTController:
     """Force Trajectory control (eqs. 4.1-4.3): one PD controller per force component.
 
     u = K_P e_f + K_D de_f/dt, e_f = f* - f, the derivative by finite differences at the
-    control rate; u is the commanded end-effector velocity (m/s).
+    control rate through a first-order low-pass of time constant ``derivative_tau``
+    (:class:`DerivativeFilter`; 0: unfiltered); u is the commanded end-effector velocity (m/s).
 
     Sign: f and f* are the DLO's pull on the hand (toward the proximal contact point). Raising
     the tension along a direction means moving the hand away from p, against the pull, so with
     positive gains the command is u = -(K_P e + K_D de/dt): ``direction = -1``."""
 
     def __init__(self, kp: np.ndarray | float, kd: np.ndarray | float, dt: float = 0.002,
-                 v_max: float = 0.2, direction: float = -1.0):
+                 v_max: float = 0.2, direction: float = -1.0, derivative_tau: float = 0.0):
         self.kp = np.broadcast_to(np.asarray(kp, dtype=float), (3,)).copy()
         self.kd = np.broadcast_to(np.asarray(kd, dtype=float), (3,)).copy()
         self.dt, self.v_max, self.direction = dt, v_max, direction
-        self.prev_error: np.ndarray | None = None
+        self.derivative = DerivativeFilter(dt, derivative_tau)
         self.last_u = np.zeros(3)      # the PD output before the speed limit
 
     def reset(self) -> None:
-        self.prev_error = None
+        self.derivative.reset()
 
     def step(self, f_desired: np.ndarray, f_measured: np.ndarray) -> np.ndarray:
         e = np.asarray(f_desired, dtype=float) - np.asarray(f_measured, dtype=float)   # (4.1)
-        de = np.zeros(3) if self.prev_error is None else (e - self.prev_error) / self.dt
-        self.prev_error = e
+        de = self.derivative(e)
         u = self.direction * (self.kp * e + self.kd * de)                              # (4.2)
         self.last_u = u
         return limit_speed(u, self.v_max)                                              # (4.3)
@@ -53,7 +78,8 @@ class FTController:
 class FVTController:
     """Force-Velocity Trajectory control (eqs. 4.4-4.8).
 
-    One PD controller on the force-magnitude error gives u_f; the commanded direction is
+    One PD controller on the force-magnitude error gives u_f (its derivative filtered as in
+    :class:`FTController`); the commanded direction is
     (x_hat* - u_f f_hat) / ||.|| (4.6), the commanded speed the desired one (4.7); when the DLO
     is slack (|f| below ``slack_force``) the hand moves along -f_hat (4.8), away from where the
     DLO pulls, to take up the slack. ``internals`` keeps u_f and the angles of Figure 4.9.
@@ -63,14 +89,14 @@ class FVTController:
     control of eq. 4.5 the signed magnitude error is what the text describes."""
 
     def __init__(self, kp: float, kd: float, dt: float = 0.002, v_max: float = 0.2,
-                 slack_force: float = 0.5):
+                 slack_force: float = 0.5, derivative_tau: float = 0.0):
         self.kp, self.kd, self.dt, self.v_max = kp, kd, dt, v_max
         self.slack_force = slack_force
-        self.prev_error: float | None = None
+        self.derivative = DerivativeFilter(dt, derivative_tau)
         self.internals: dict[str, float] = {}
 
     def reset(self) -> None:
-        self.prev_error = None
+        self.derivative.reset()
 
     def step(self, f_desired: float, xdot_desired: np.ndarray, f_measured: np.ndarray
              ) -> np.ndarray:
@@ -79,8 +105,7 @@ class FVTController:
         speed = float(np.linalg.norm(xd))
         fmag = float(np.linalg.norm(f))
         e = f_desired - fmag                                                           # (4.4)
-        de = 0.0 if self.prev_error is None else (e - self.prev_error) / self.dt
-        self.prev_error = e
+        de = float(self.derivative(e))
         u_f = self.kp * e + self.kd * de                                               # (4.5)
         x_hat_d = xd / speed if speed > 0 else np.zeros(3)
         if fmag < self.slack_force:

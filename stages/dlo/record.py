@@ -106,10 +106,11 @@ def post_runs(job: dict) -> list[dict]:
         scale = 1.0 if ctl == "FT" else 1.0 / post["speed"]
         kp = tune["kp_factor"] * zn["zn_kp"] * scale
         kd = tune["kd_factor"] * zn["zn_kd"] * scale
+        tau = derivative_tau(kp, kd, tune["derivative_filter_n"])
         log = run_post(dlo, ctl, kp, kd, geo, post["duration_s"], robot, scene, job["seed"],
-                       settle_s=post["settle_s"])
+                       settle_s=post["settle_s"], derivative_tau=tau)
         info = dict(log.info)
-        info.update({"kp": kp, "kd": kd, "tuning_wall_s": t_tune,
+        info.update({"kp": kp, "kd": kd, "derivative_tau_s": tau, "tuning_wall_s": t_tune,
                      "rtf": post["duration_s"] / info["wall_s"],
                      "gain_scale_from_ft_loop": scale,
                      **{k: v for k, v in zn.items() if k != "probes"}})
@@ -118,6 +119,12 @@ def post_runs(job: dict) -> list[dict]:
                     "probes": zn["probes"], "phases": log.phases, "name": name,
                     "controller": ctl})
     return out
+
+
+def derivative_tau(kp: float, kd: float, n: float) -> float:
+    """The derivative filter's time constant T_d / N (T_d = k_D / k_P; docs/dlo.md); 0 when
+    there is no derivative or N is 0 (unfiltered)."""
+    return (kd / kp) / n if kd > 0.0 and kp > 0.0 and n > 0.0 else 0.0
 
 
 def tuned_gains(dlo, robot, post: dict, tune: dict, seed: int) -> tuple[dict, float]:
@@ -146,11 +153,14 @@ def cleat_run(job: dict) -> dict:
     scale = 1.0 / job["post"]["speed"]          # the FVT gains, as in the post task
     cleat = dict(cleat, kp=job["tuning"]["kp_factor"] * zn["zn_kp"] * scale,
                  kd=job["tuning"]["kd_factor"] * zn["zn_kd"] * scale)
+    cleat["derivative_tau"] = derivative_tau(cleat["kp"], cleat["kd"],
+                                             job["tuning"]["derivative_filter_n"])
     scene = Scene(kind="cleat")
     demo = demonstration(scene, cleat, np.random.default_rng(job["seed"]), hz=robot.control_hz)
     log = run_cleat(dlo, robot, scene, cleat, demo, job["seed"])
     info = dict(log.info)
-    info.update({"kp": cleat["kp"], "kd": cleat["kd"], "tuning_wall_s": t_tune,
+    info.update({"kp": cleat["kp"], "kd": cleat["kd"], "derivative_tau_s":
+                 cleat["derivative_tau"], "tuning_wall_s": t_tune,
                  **{k: v for k, v in zn.items() if k != "probes"}})
     info["rtf"] = float(log.rows[-1][0]) / info["wall_s"] if log.rows else math.nan
     return {"messages": encode_run(log, job["t0_ns"]), "info": info, "probes": zn["probes"],

@@ -32,7 +32,11 @@ def pi(kp: float, ki: float) -> tuple[np.ndarray, np.ndarray]:
     return np.array([kp, ki]), np.array([1.0, 0.0])            # (kp s + ki) / s
 
 
-def pd(kp: float, kd: float) -> tuple[np.ndarray, np.ndarray]:
+def pd(kp: float, kd: float, tau: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """kp + kd s / (1 + tau s): with tau > 0 the derivative is low-pass filtered, as the
+    controllers run it (stages.dlo.controllers.DerivativeFilter)."""
+    if tau > 0.0:
+        return np.array([kd + kp * tau, kp]), np.array([tau, 1.0])
     return np.array([kd, kp]), np.array([1.0])                 # kd s + kp
 
 

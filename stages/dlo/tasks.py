@@ -98,7 +98,8 @@ def post_testbed(dlo: DLO, geo: PostGeometry, robot: RobotConfig, scene: Scene,
 
 def run_post(dlo: DLO, controller: str, kp: float, kd: float, geo: PostGeometry,
              duration: float, robot: RobotConfig, scene: Scene, seed: int,
-             settle_s: float = 0.5, abort_force: float = math.inf) -> RunLog:
+             settle_s: float = 0.5, abort_force: float = math.inf,
+             derivative_tau: float = 0.0) -> RunLog:
     """Wrap the DLO around the post for ``duration`` s with the FT or FVT controller.
 
     The controller takes over at t = 0 from the settled, barely taut DLO: the force reference
@@ -114,10 +115,10 @@ def run_post(dlo: DLO, controller: str, kp: float, kd: float, geo: PostGeometry,
                     "free_length_m": geo.free_length, "dlo_length_m": tb.length}
         if controller == "FT":
             ref = ft_cone_reference(geo.f_star, geo.free_length, geo.alpha, geo.omega, t)
-            ctl = FTController(kp, kd, dt=dt, v_max=robot.v_max)
+            ctl = FTController(kp, kd, dt=dt, v_max=robot.v_max, derivative_tau=derivative_tau)
         elif controller == "FVT":
             vref = fvt_circle_velocity(geo.speed, geo.omega, t)
-            ctl = FVTController(kp, kd, dt=dt, v_max=robot.v_max)
+            ctl = FVTController(kp, kd, dt=dt, v_max=robot.v_max, derivative_tau=derivative_tau)
         else:
             raise ValueError(f"controller {controller!r}: expected 'FT' or 'FVT'")
         step = tb.read()
@@ -404,7 +405,8 @@ def run_cleat(dlo: DLO, robot: RobotConfig, scene: Scene, cleat: dict, demo: dic
     try:
         tb.settle(cleat["settle_s"])
         log.info["rope_length_m"] = tb.length
-        ctl = FVTController(cleat["kp"], cleat["kd"], dt=dt, v_max=robot.v_max)
+        ctl = FVTController(cleat["kp"], cleat["kd"], dt=dt, v_max=robot.v_max,
+                            derivative_tau=cleat.get("derivative_tau", 0.0))
         step = tb.read()
         zero3 = np.zeros(3)
         wall = time.perf_counter()

@@ -12,7 +12,8 @@ from __future__ import annotations
 from pipeline import stage
 
 
-@stage("dlo.gain_trial", params=["dlo.gain_trial", "dlo.cleat", "dlo.robot", "dlo.rope"],
+@stage("dlo.gain_trial", params=["dlo.gain_trial", "dlo.cleat", "dlo.robot", "dlo.rope",
+                                 "dlo.tuning.derivative_filter_n"],
        outputs=["result.json"])
 def gain_trial(ctx) -> None:
     import json
@@ -20,12 +21,14 @@ def gain_trial(ctx) -> None:
 
     import numpy as np
 
-    from stages.dlo.record import dlo_from, robot_config
+    from stages.dlo.record import derivative_tau, dlo_from, robot_config
     from stages.dlo.tasks import CLEAT_PHASES, demonstration, run_cleat
     from stages.dlo.testbed import Scene
 
     g = ctx.params.table("dlo.gain_trial")
     cleat = dict(ctx.params.table("dlo.cleat"), kp=g["kp"], kd=g["kd"], gamma_1=g["gamma_1"])
+    cleat["derivative_tau"] = derivative_tau(g["kp"], g["kd"],
+                                             ctx.params["dlo.tuning.derivative_filter_n"])
     robot = robot_config(ctx.params.table("dlo.robot"))
     scene = Scene(kind="cleat")
     seed = ctx.seed("cleat")

@@ -14,8 +14,9 @@ stable where Re G_i(jw) > -1/k_max at every frequency (eq. 4.10), at every confi
 Compensators, from the DLO's Ziegler-Nichols probe (K_u, T_u in its FT run's metadata): ZN's
 PD (k_P = 0.8 K_u, k_D = k_P T_u / 8), ZN's PID (k_P = 0.6 K_u, k_I = 1.2 K_u / T_u,
 k_D = 0.075 K_u T_u, the counterpart of the dissertation's pilot-study PID), and the
-controller that ran (the FT run's k_P, k_D; the FVT loop linearised about u_f = 0 is x* times
-its own gains, which the recording sets to the FT loop's: checked here).
+controller that ran (the FT run's k_P, k_D and derivative filter; the FVT loop linearised
+about u_f = 0 is x* times its own gains, which the recording sets to the FT loop's: checked
+here).
 Outputs: stability.json (per DLO, compensator and joint: stable at every configuration, the
 fraction of configurations that pass, stable at every configuration where 4.4.3's diagonal
 dominance holds (every joint's share a_i b_i >= 0), the worst k_max min Re G_i and its
@@ -91,10 +92,12 @@ def stability(ctx) -> None:
         k_max = ea / free_length
         gains = {"PD": {"kp": 0.8 * ku, "kd": 0.8 * ku * tu / 8.0},
                  "PID": {"kp": 0.6 * ku, "ki": 1.2 * ku / tu, "kd": 0.075 * ku * tu},
-                 "as_run": {"kp": float(meta["kp"]), "kd": float(meta["kd"])}}
+                 "as_run": {"kp": float(meta["kp"]), "kd": float(meta["kd"]),
+                            "derivative_tau_s": float(meta.get("derivative_tau_s", 0.0))}}
         comps = {"PD": pd(gains["PD"]["kp"], gains["PD"]["kd"]),
                  "PID": pid(gains["PID"]["kp"], gains["PID"]["ki"], gains["PID"]["kd"]),
-                 "as_run": pd(gains["as_run"]["kp"], gains["as_run"]["kd"])}
+                 "as_run": pd(gains["as_run"]["kp"], gains["as_run"]["kd"],
+                              gains["as_run"]["derivative_tau_s"])}
         configs, run_rows = [], []
         for path, run, js in logs:
             m = run["meta"]
