@@ -150,7 +150,10 @@ def cleat_run(job: dict) -> dict:
     robot = robot_config(job["robot"])
     cleat = job["cleat"]
     zn, t_tune = tuned_gains(dlo, robot, job["post"], job["tuning"], job["tune_seed"])
-    scale = 1.0 / job["post"]["speed"]          # the FVT gains, as in the post task
+    # FVT linearised about u_f = 0 is the FT loop with gain x* k_P (post_runs), so the gains
+    # that give the cleat's loop the FT loop's tuning are the FT gains over the speed the cleat
+    # runs at (x* = dlo.cleat.speed), not over the post's x*
+    scale = 1.0 / cleat["speed"]
     cleat = dict(cleat, kp=job["tuning"]["kp_factor"] * zn["zn_kp"] * scale,
                  kd=job["tuning"]["kd_factor"] * zn["zn_kd"] * scale)
     cleat["derivative_tau"] = derivative_tau(cleat["kp"], cleat["kd"],
