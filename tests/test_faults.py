@@ -179,7 +179,14 @@ def test_dlo_stability_names_a_log_without_joint_states(dlo_ws, tmp_path):
     rewrite_mcap(path, stripped, lambda topic, t, p: p, drop_topics=("/wam/joint_states",))
     _replace_raw(path, stripped.read_bytes())
     r = ws.mfm("run", *SMOKE_ARGS, check=False, timeout=600)
-    assert r.returncode == 1 and "stage dlo.stability failed: LogError:" in r.stderr
+    # dlo.analysis reads them for its joint-limit diagnostics and fails first, by name
+    assert r.returncode == 1 and "stage dlo.analysis failed" in r.stderr, r.stderr
+    assert "ft-rope.mcap" in r.stderr and "no /wam/joint_states topic" in r.stderr
+    assert "Traceback" not in r.stderr
+    # quarantined there, the run is still refused by dlo.stability: the rope is 4.4.3's case
+    r = ws.mfm("run", *SMOKE_ARGS, "--set", 'dlo.analysis.on_bad_run="quarantine"',
+               check=False, timeout=600)
+    assert r.returncode == 1 and "stage dlo.stability failed: LogError:" in r.stderr, r.stderr
     assert "ft-rope.mcap" in r.stderr and "no /wam/joint_states topic" in r.stderr
     assert "Traceback" not in r.stderr
 
