@@ -90,7 +90,8 @@ def stability(ctx) -> None:
         ea = props["youngs_modulus"] * math.pi * props["diameter"] ** 2 / 4.0
         free_length = float(meta["free_length_m"])
         k_max = ea / free_length
-        gains = {"PD": {"kp": 0.8 * ku, "kd": 0.8 * ku * tu / 8.0},
+        # ZN's PD as the recording computed it (tasks.ziegler_nichols), from its metadata
+        gains = {"PD": {"kp": float(meta["zn_kp"]), "kd": float(meta["zn_kd"])},
                  "PID": {"kp": 0.6 * ku, "ki": 1.2 * ku / tu, "kd": 0.075 * ku * tu},
                  "as_run": {"kp": float(meta["kp"]), "kd": float(meta["kd"]),
                             "derivative_tau_s": float(meta.get("derivative_tau_s", 0.0))}}
@@ -116,8 +117,10 @@ def stability(ctx) -> None:
                 raise MFMError(f"dlo.stability: {path.name}: /wam/joint_states does not carry "
                                f"a sample at every control step (expected equal stamps)")
             q = js["position"][k]
-            base = np.array([kinematics(qq, tool)[0] for qq in q])
-            rot, resid = task_rotation(run["grasp_position"], base)
+            # the rotation is fitted on every 25th step (50 ms): a few hundred points fix it
+            fit = np.arange(0, len(q), 25)
+            base = np.array([kinematics(q[i], tool)[0] for i in fit])
+            rot, resid = task_rotation(run["grasp_position"][fit], base)
             use = np.flatnonzero(run["t"] >= float(s["transient_s"]))
             if len(use) == 0:
                 raise MFMError(f"dlo.stability: {path.name} ends before transient_s = "
