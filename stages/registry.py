@@ -22,5 +22,6 @@ import stages.tactile.steps.images  # noqa: F401
 import stages.tactile.steps.labels  # noqa: F401
 import stages.tactile.steps.linear  # noqa: F401
 import stages.tactile.steps.mve  # noqa: F401
+import stages.tactile.steps.presses  # noqa: F401
 import stages.tactile.steps.trials  # noqa: F401
 import stages.tactile.steps.undersample  # noqa: F401

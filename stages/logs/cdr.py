@@ -92,6 +92,16 @@ def trial_event(stamp_ns: int, frame_id: str, event: str, trial_id: int, session
     return w.bytes()
 
 
+def contact_event(stamp_ns: int, frame_id: str, event: str, contact_id: int,
+                  finger: str) -> bytes:
+    w = CdrWriter()
+    w.header(stamp_ns, frame_id)
+    w.string(event)
+    w.pack("I", 4, contact_id)
+    w.string(finger)
+    return w.bytes()
+
+
 def tension_control(stamp_ns: int, frame_id: str, phase: int, active: bool,
                     values: Sequence[float]) -> bytes:
     """mfm_msgs/msg/TensionControl; ``values`` are its 21 float64 fields in schema order."""

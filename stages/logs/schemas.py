@@ -65,6 +65,12 @@ std_msgs/Header header  # stamp: when it happened
 string phase            # e.g. step, wrap, phase1 ... phase4
 string event            # start or end"""
 
+CONTACT_EVENT = """# A boundary of a contact in a press recording (mfm ingest, "presses").
+std_msgs/Header header  # stamp: when it happened
+string event            # no_contact_start, no_contact_end, contact_start, contact_end
+uint32 contact_id       # in recording order
+string finger           # the BioTac in contact (its [[biotac]] name in the mapping)"""
+
 POINT = """float64 x
 float64 y
 float64 z"""
@@ -102,6 +108,7 @@ SCHEMAS: dict[str, str] = {
     "sensor_msgs/msg/JointState": _with_deps(JOINT_STATE, *_HDR_DEPS),
     "mfm_msgs/msg/TensionControl": _with_deps(TENSION_CONTROL, *_HDR_DEPS),
     "mfm_msgs/msg/PhaseEvent": _with_deps(PHASE_EVENT, *_HDR_DEPS),
+    "mfm_msgs/msg/ContactEvent": _with_deps(CONTACT_EVENT, *_HDR_DEPS),
     "geometry_msgs/msg/PoseStamped": _with_deps(
         "std_msgs/Header header\nPose pose", *_HDR_DEPS, ("geometry_msgs/Pose", POSE),
         ("geometry_msgs/Point", POINT), ("geometry_msgs/Quaternion", QUATERNION)),

@@ -1,0 +1,111 @@
+"""``mfm ingest SRC... --map MAP.toml``: a lab's recordings -> data_raw/ (docs/ingest.md).
+
+Each SRC (a ROS 1 .bag, a ROS 2 bag folder, or a folder of tables) becomes one raw log:
+``data_raw/tactile/<protocol>/session-NN.mcap`` (perturbation sessions, numbered from the
+mapping's ``first_session`` in the order given) or ``data_raw/tactile/presses/<name>.mcap``.
+Nothing is written until every SRC has been read, checked, written to a temporary file and
+read back; an existing raw log is never overwritten.
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import sys
+import tempfile
+from pathlib import Path
+
+from stages.ingest.mapping import IngestError, load_mapping
+
+
+def outputs(m, srcs: list[Path], raw: Path) -> list[Path]:
+    if m.experiment == "perturbation":
+        return [raw / "tactile" / m.protocol / f"session-{m.first_session + k:02d}.mcap"
+                for k in range(len(srcs))]
+    if m.name and len(srcs) > 1:
+        raise IngestError(m.path, "name = ... names one output; ingest one SRC at a time or "
+                                  "drop it (each output is named after its source)")
+    names = [m.name or (s.stem if s.suffix in (".bag", ".db3", ".mcap") else s.name)
+             for s in srcs]
+    if len(set(names)) != len(names):
+        raise IngestError(m.path, f"two sources would write the same output ({names})")
+    return [raw / "tactile" / "presses" / f"{n}.mcap" for n in names]
+
+
+def ingest(srcs: list[Path], mapping: Path, raw: Path, tmp_root: Path, dry_run: bool = False,
+           say=print) -> list[dict]:
+    """Read, check, write and read back every source; move them into ``raw`` together."""
+    from stages.ingest.sources import read_bag, read_tables
+    from stages.ingest.write import (
+        check,
+        commit,
+        read_back,
+        write_presses,
+        write_session,
+    )
+
+    m = load_mapping(mapping)
+    if not srcs:
+        raise IngestError(mapping, "no source given (mfm ingest SRC... --map MAP.toml)")
+    for s in srcs:
+        if not s.exists():
+            raise IngestError(s, "does not exist")
+    finals = outputs(m, srcs, raw)
+    for f in finals:
+        if f.exists():
+            raise IngestError(f, "exists already (raw data are never overwritten; move it away "
+                                 "or ingest under another session number / name)")
+    tmp_root.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix="ingest-", dir=tmp_root))
+    results = []
+    try:
+        pairs = []
+        for k, (src, final) in enumerate(zip(srcs, finals, strict=True)):
+            rec = read_bag(src, m) if m.kind == "bag" else read_tables(src, m)
+            check(rec, m)
+            out = tmp / final.name
+            if m.experiment == "perturbation":
+                info = write_session(rec, m, m.first_session + k, out)
+            else:
+                info = write_presses(rec, m, out)
+            warnings = read_back(out, m)
+            for w in warnings:
+                say(f"mfm ingest: warning: {src.name}: {w} (tactile.trials will fail or "
+                    f"quarantine it, as tactile.trials.on_bad_trial says)")
+            rel = final.relative_to(raw.parent) if final.is_relative_to(raw.parent) else final
+            results.append({"source": str(src), "output": str(rel), **info,
+                            "warnings": len(warnings)})
+            pairs.append((out, final))
+        if not dry_run:
+            commit(pairs)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return results
+
+
+def main(argv: list[str]) -> int:
+    ap = argparse.ArgumentParser(prog="mfm ingest", description=__doc__.splitlines()[0])
+    ap.add_argument("sources", nargs="+", type=Path, metavar="SRC",
+                    help="a ROS 1 .bag, a ROS 2 bag folder, or a folder of tables")
+    ap.add_argument("--map", required=True, type=Path, help="the mapping file (TOML)")
+    ap.add_argument("-C", "--workspace", type=Path, default=None)
+    ap.add_argument("--dry-run", action="store_true",
+                    help="read, check and convert, but write nothing into data_raw/")
+    args = ap.parse_args(argv)
+    from pipeline import MFMError
+    from pipeline.workspace import Layout, find_root
+
+    try:
+        layout = Layout.at(find_root(args.workspace))
+        res = ingest(args.sources, args.map, layout.raw, layout.tmp, dry_run=args.dry_run)
+    except (IngestError, MFMError) as e:
+        print(f"mfm ingest: {e}\nnothing was written to data_raw/", file=sys.stderr)
+        return 2
+    for r in res:
+        what = (f"{r['trials']} trials" if "trials" in r else
+                f"{r['contacts']} contacts ({r['tared']} with a no-contact window)")
+        print(f"{r['source']} -> {r['output']}: {r['frames']} frames, {what}"
+              + (f", {r['warnings']} warnings" if r["warnings"] else ""))
+    if args.dry_run:
+        print("dry run: nothing written")
+    return 0

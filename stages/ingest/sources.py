@@ -1,0 +1,436 @@
+"""Bags and tables -> arrays, as the mapping names the signals.
+
+Bags are read with ``rosbags`` (ROS 1 ``.bag`` files; ROS 2 bag folders in sqlite3 or MCAP
+storage), which decodes each message from the definition stored in the bag; a type the bag
+does not define can be given as ``.msg`` text under ``[types]`` in the mapping. Tables are read
+with numpy. Nothing is checked for plausibility here (write.py does that); what cannot be read
+at all (a missing topic, field or column, a type without a definition) is an
+:class:`IngestError` naming the file and the topic, field or column, with what is there.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from stages.ingest.mapping import FORCE_UNITS, TIME_UNITS, IngestError, Mapping
+
+
+@dataclass
+class Stream:
+    """One BioTac's frames."""
+
+    where: str                          # "file, topic /x" or "file" (for errors)
+    time_ns: np.ndarray                 # (n,) int64
+    electrodes: np.ndarray              # (n, 19) float64 (tables may hold NaN)
+    pdc: np.ndarray | None = None       # (n,)
+    tdc: np.ndarray | None = None
+    tac: np.ndarray | None = None
+    pac: np.ndarray | None = None       # (n, 22)
+    columns: dict = field(default_factory=dict)  # signal -> the column names (tables)
+
+
+@dataclass
+class Recording:
+    """Everything read from one source (a bag, or a folder of tables)."""
+
+    source: Path
+    biotacs: dict[str, Stream]
+    wrench_where: str
+    wrench_t: np.ndarray                # (m,) int64 ns
+    wrench: np.ndarray                  # (m, 6) N, N m, as the sensor reports (unit-scaled)
+    events: list[dict]                  # {time_ns, trial_id, event (ours), attributes...}
+    baselines: dict[str, Stream] = field(default_factory=dict)
+    files: list[Path] = field(default_factory=list)   # every file read (provenance)
+
+
+# --- bags -------------------------------------------------------------------------------------
+
+
+def _get(msg: object, path: str):
+    for part in path.split("."):
+        msg = msg[int(part)] if part.isdigit() else getattr(msg, part)
+    return msg
+
+
+def bag_paths(src: Path) -> tuple[list[Path], list[Path]]:
+    """What AnyReader opens for ``src``, and every file to hash for provenance."""
+    if src.is_dir():
+        if not (src / "metadata.yaml").is_file():
+            raise IngestError(src, "a folder that is not a ROS 2 bag (no metadata.yaml); expected "
+                                   "a ROS 1 .bag file or a ROS 2 bag folder")
+        files = sorted(p for p in src.iterdir() if p.is_file())
+        return [src], files
+    if src.suffix == ".bag":
+        return [src], [src]
+    if src.suffix in (".db3", ".mcap") and (src.parent / "metadata.yaml").is_file():
+        return [src.parent], sorted(p for p in src.parent.iterdir() if p.is_file())
+    raise IngestError(src, "expected a ROS 1 .bag file or a ROS 2 bag folder (with "
+                           "metadata.yaml beside its .db3 or .mcap)")
+
+
+def _typestore_extras(m: Mapping) -> dict:
+    from rosbags.typesys import get_types_from_msg
+
+    typs: dict = {}
+    for name, rel in m.types.items():
+        p = (m.path.parent / rel)
+        try:
+            typs.update(get_types_from_msg(p.read_text(), name))
+        except OSError as e:
+            raise IngestError(m.path, f"types.{name}: cannot read {rel} ({e.strerror})") from None
+        except Exception as e:  # rosbags' parser errors
+            raise IngestError(m.path, f"types.{name}: not a valid .msg definition ({e})") from None
+    return typs
+
+
+def read_bag(src: Path, m: Mapping) -> Recording:
+    """Read the mapped topics of one bag."""
+    from rosbags.highlevel import AnyReader, AnyReaderError
+    from rosbags.typesys import Stores, get_typestore
+
+    open_paths, files = bag_paths(src)
+    extras = _typestore_extras(m)
+    default = get_typestore(Stores.ROS2_HUMBLE)
+    if extras:
+        default.register(extras)
+    wanted = {b.topic for b in m.biotacs} | {m.wrench.topic}
+    if m.trials.source == "events" and m.trials.topic:
+        wanted.add(m.trials.topic)
+    try:
+        reader = AnyReader(open_paths, default_typestore=default)
+        reader.open()
+    except AnyReaderError as e:
+        raise IngestError(src, f"cannot open the bag ({e})") from None
+    try:
+        if extras:
+            try:
+                reader.typestore.register(extras)
+            except Exception as e:
+                raise IngestError(m.path, f"[types]: {e}") from None
+        topics = reader.topics
+        for t in sorted(wanted):
+            if t not in topics:
+                raise IngestError(src, f"topic {t}: missing (the bag has "
+                                       f"{', '.join(sorted(topics)) or 'no topics'})")
+            typ = topics[t].msgtype
+            if typ not in reader.typestore.fielddefs:
+                raise IngestError(src, f"topic {t}: message type {typ} has no definition in "
+                                       f"the bag or the mapping (add it under [types] as "
+                                       f"\"{typ}\" = \"path/to/{typ.split('/')[-1]}.msg\")")
+        msgs: dict[str, list[tuple[int, object]]] = {t: [] for t in wanted}
+        conns = [c for c in reader.connections if c.topic in wanted]
+        for c, t_log, raw in reader.messages(connections=conns):
+            try:
+                msg = reader.deserialize(raw, c.msgtype)
+            except Exception as e:
+                raise IngestError(src, f"topic {c.topic}: cannot decode a {c.msgtype} at "
+                                       f"log time {t_log / 1e9:.3f} s ({e})") from None
+            msgs[c.topic].append((int(t_log), msg))
+    finally:
+        reader.close()
+
+    def stamps(topic: str, items: list) -> np.ndarray:
+        if m.time.stamp == "log":
+            return np.array([t for t, _ in items], np.int64)
+        try:
+            return np.array([int(x.header.stamp.sec) * 1_000_000_000 + int(x.header.stamp.nanosec)
+                             for _, x in items], np.int64)
+        except AttributeError:
+            raise IngestError(src, f"topic {topic}: the messages have no header.stamp (set "
+                                   f"time.stamp = \"log\" to use the bag's receive times)"
+                              ) from None
+
+    def field_of(topic: str, items: list, path: str, width: int | None) -> np.ndarray:
+        try:
+            vals = [_get(x, path) for _, x in items]
+        except (AttributeError, IndexError, TypeError) as e:
+            typ = type(items[0][1]).__name__ if items else "?"
+            raise IngestError(src, f"topic {topic}: no field {path!r} in its messages "
+                                   f"({typ}: {e})") from None
+        try:
+            arr = np.array([np.asarray(v, dtype=np.float64) for v in vals])
+        except (ValueError, TypeError) as e:
+            raise IngestError(src, f"topic {topic}: field {path!r} is not numeric ({e})") from None
+        if width is None and arr.ndim != 1:
+            raise IngestError(src, f"topic {topic}: field {path!r}: expected one number per "
+                                   f"message, got {arr.shape[1:]}")
+        if width is not None and (arr.ndim != 2 or arr.shape[1] != width):
+            got = "one number" if arr.ndim == 1 else f"{arr.shape[1]} values"
+            raise IngestError(src, f"topic {topic}: field {path!r}: expected {width} values per "
+                                   f"message, got {got}")
+        return arr
+
+    biotacs = {}
+    for b in m.biotacs:
+        items = msgs[b.topic]
+        if not items:
+            raise IngestError(src, f"topic {b.topic}: no messages")
+        s = Stream(where=f"{src.name}, topic {b.topic}", time_ns=stamps(b.topic, items),
+                   electrodes=field_of(b.topic, items, str(b.electrodes), 19))
+        for name in ("pdc", "tdc", "tac"):
+            path = getattr(b, name)
+            if path:
+                setattr(s, name, field_of(b.topic, items, path, None))
+        if b.pac:
+            s.pac = field_of(b.topic, items, b.pac, 22)
+        biotacs[b.name] = s
+    w = m.wrench
+    items = msgs[w.topic]
+    if not items:
+        raise IngestError(src, f"topic {w.topic}: no messages")
+    scale = FORCE_UNITS[w.unit]
+    force = field_of(w.topic, items, f"{w.force}.x", None), field_of(
+        w.topic, items, f"{w.force}.y", None), field_of(w.topic, items, f"{w.force}.z", None)
+    if w.torque:
+        torque = tuple(field_of(w.topic, items, f"{w.torque}.{a}", None) for a in "xyz")
+    else:
+        torque = tuple(np.zeros(len(items)) for _ in range(3))
+    wrench = np.stack([*(f * scale for f in force), *torque], axis=1)
+    events = []
+    if m.trials.source == "events":
+        topic = m.trials.topic
+        t_ev = stamps(topic, msgs[topic])
+        for (t_ns, (_, x)) in zip(t_ev, msgs[topic], strict=True):
+            events.append(_event(src, f"topic {topic}", m, lambda k, x=x: _get(x, k), int(t_ns)))
+    return Recording(source=src, biotacs=biotacs, wrench_where=f"{src.name}, topic {w.topic}",
+                     wrench_t=stamps(w.topic, items), wrench=wrench, events=events, files=files)
+
+
+def _event(src: Path, where: str, m: Mapping, get, t_ns: int) -> dict:
+    """One trial event in our terms, from a message or a table row."""
+    tr = m.trials
+    theirs = {v: k for k, v in tr.names.items()}
+    fields = {"event": "event", "trial_id": "trial_id", **tr.fields}
+    out: dict = {"time_ns": t_ns}
+    for ours in ("event", "trial_id", "session", "replicate", "commanded_angle", "speed",
+                 "distance", "grip_level", "grip_force"):
+        if ours in tr.defaults and ours not in tr.fields:
+            out[ours] = tr.defaults[ours]
+            continue
+        name = fields.get(ours, ours)
+        try:
+            out[ours] = get(name)
+        except (AttributeError, IndexError, KeyError, TypeError):
+            if ours in ("event", "trial_id", "commanded_angle", "speed", "distance"):
+                raise IngestError(src, f"{where}: no {name!r} in the trial events (map it with "
+                                       f"trials.fields.{ours} or give trials.defaults.{ours})"
+                                  ) from None
+            out[ours] = {"session": 0, "replicate": 0, "grip_level": "range",
+                         "grip_force": float("nan")}[ours]
+    ev = str(out["event"])
+    out["event"] = theirs.get(ev, ev)
+    if tr.angle_unit == "deg":
+        out["commanded_angle"] = np.radians(float(out["commanded_angle"]))
+    return out
+
+
+# --- tables -----------------------------------------------------------------------------------
+
+
+@dataclass
+class Table:
+    path: Path
+    names: list[str]
+    data: np.ndarray                    # (rows, columns) float64
+
+
+def read_table(path: Path, m: Mapping, cache: dict) -> Table:
+    """A numeric table with a header row of names (or numbered columns)."""
+    if path in cache:
+        return cache[path]
+    if not path.is_file():
+        raise IngestError(path, "missing (named by the mapping)")
+    delim = m.delimiter if m.delimiter is not None else ("," if path.suffix == ".csv" else None)
+    with open(path) as f:
+        lines = f.read().splitlines()
+    body = [ln for ln in lines if ln.strip() and not ln.lstrip().startswith("#")]
+    if not body:
+        raise IngestError(path, "empty table")
+    if m.header:
+        names = [c.strip().strip('"') for c in (body[0].split(delim) if delim else
+                                                body[0].split())]
+        body = body[1:]
+    else:
+        names = []
+    ncol = len(names) if names else len(body[0].split(delim) if delim else body[0].split())
+    data = np.empty((len(body), ncol))
+    for i, ln in enumerate(body):
+        cells = ln.split(delim) if delim else ln.split()
+        row = i + (2 if m.header else 1)
+        if len(cells) != ncol:
+            raise IngestError(path, f"row {row}: {len(cells)} columns, expected {ncol}")
+        try:
+            data[i] = [float(c) if c.strip() else np.nan for c in cells]
+        except ValueError:
+            bad = next(c for c in cells if c.strip() and not _is_float(c))
+            raise IngestError(path, f"row {row}: {bad.strip()!r} is not a number") from None
+    if not names:
+        names = [str(k + 1) for k in range(ncol)]
+    t = Table(path, names, data)
+    cache[path] = t
+    return t
+
+
+def _is_float(s: str) -> bool:
+    try:
+        float(s)
+        return True
+    except ValueError:
+        return False
+
+
+def columns(spec, width: int | None, table: Table, key: str) -> list[int]:
+    """Column indexes for a spec: a name or 1-based number, a list of them, "a:b" (1-based,
+    inclusive), or a pattern with {k} for k = 1..width."""
+    if isinstance(spec, str) and "{k}" in spec:
+        if width is None:
+            raise IngestError(table.path, f"{key} = {spec!r}: a {{k}} pattern needs a vector")
+        spec = [spec.replace("{k}", str(k)) for k in range(1, width + 1)]
+    elif isinstance(spec, str) and ":" in spec:
+        a, _, b = spec.partition(":")
+        try:
+            spec = list(range(int(a), int(b) + 1))
+        except ValueError:
+            raise IngestError(table.path, f"{key} = {spec!r}: expected \"first:last\" column "
+                                          f"numbers") from None
+    if not isinstance(spec, list):
+        spec = [spec]
+    out = []
+    for c in spec:
+        if isinstance(c, int):
+            if not 1 <= c <= len(table.names):
+                raise IngestError(table.path, f"{key}: column {c} does not exist (the table has "
+                                              f"{len(table.names)} columns)")
+            out.append(c - 1)
+        elif str(c) in table.names:
+            out.append(table.names.index(str(c)))
+        else:
+            shown = ", ".join(table.names[:30]) + (" ..." if len(table.names) > 30 else "")
+            raise IngestError(table.path, f"{key}: missing column {c!r} (the table has {shown})")
+    if width is not None and len(out) != width:
+        raise IngestError(table.path, f"{key}: expected {width} columns, got {len(out)}")
+    if width is None and len(out) != 1:
+        raise IngestError(table.path, f"{key}: expected one column, got {len(out)}")
+    return out
+
+
+def _times(table: Table, m: Mapping, ref: tuple[Path, np.ndarray] | None,
+           own_clock: bool = False) -> np.ndarray:
+    """Row times (ns): the time column, the stated rate, or the reference table's rows (a
+    no-contact file, ``own_clock``, without either: the frames' median spacing from 0)."""
+    tm = m.time
+    if tm.column is not None and (str(tm.column) in table.names or isinstance(tm.column, int)):
+        (c,) = columns(tm.column, None, table, "time.column")
+        t = table.data[:, c]
+        if not np.isfinite(t).all():
+            r = int(np.argmax(~np.isfinite(t)))
+            raise IngestError(table.path, f"row {r + 1 + m.header}: missing time (column "
+                                          f"{tm.column!r})")
+        return np.round(t * TIME_UNITS[tm.unit]).astype(np.int64)
+    n = len(table.data)
+    if tm.rate_hz is not None and ref is not None and len(ref[1]) != n and not own_clock:
+        raise IngestError(table.path, f"{n} rows, but {ref[0].name} has {len(ref[1])}: the rows "
+                                      f"do not match (with time.rate_hz every file's rows are "
+                                      f"the same samples)")
+    if tm.rate_hz is not None:
+        return np.round((tm.start_s + np.arange(n) / tm.rate_hz) * 1e9).astype(np.int64)
+    if own_clock and ref is not None and len(ref[1]) > 1:
+        return (np.arange(n) * int(np.median(np.diff(ref[1])))).astype(np.int64)
+    if ref is None:
+        raise IngestError(table.path, f"missing time column {tm.column!r} (the table has "
+                                      f"{', '.join(table.names[:20])})")
+    rpath, rt = ref
+    if len(rt) != n:
+        raise IngestError(table.path, f"{n} rows, but {rpath.name} (whose time column it shares) "
+                                      f"has {len(rt)}: the rows do not match")
+    return rt
+
+
+def read_event_table(path: Path, m: Mapping) -> list[dict]:
+    """Trial events from a table: one row per event, a time column, the event's name, its
+    trial and the mapped attributes (text allowed)."""
+    if not path.is_file():
+        raise IngestError(path, "missing (named by trials.file)")
+    delim = m.delimiter if m.delimiter is not None else ("," if path.suffix == ".csv" else None)
+    rows = [ln for ln in path.read_text().splitlines()
+            if ln.strip() and not ln.lstrip().startswith("#")]
+    if not rows:
+        raise IngestError(path, "empty table")
+    split = (lambda ln: [c.strip().strip('"') for c in ln.split(delim)]) if delim else str.split
+    names = split(rows[0])
+    tcol = m.trials.fields.get("time", "time")
+    if tcol not in names:
+        raise IngestError(path, f"missing column {tcol!r} (the event times; the table has "
+                                f"{', '.join(names)})")
+    out = []
+    for i, ln in enumerate(rows[1:], start=2):
+        cells = split(ln)
+        if len(cells) != len(names):
+            raise IngestError(path, f"row {i}: {len(cells)} columns, expected {len(names)}")
+        row = dict(zip(names, cells, strict=True))
+
+        def get(k: str, row=row, i=i):
+            v = row[k]
+            if k in (m.trials.fields.get("event", "event"), m.trials.fields.get(
+                    "grip_level", "grip_level")):
+                return v
+            try:
+                return int(v) if k == m.trials.fields.get("trial_id", "trial_id") else float(v)
+            except ValueError:
+                raise IngestError(path, f"row {i}: column {k!r}: {v!r} is not a number") from None
+
+        try:
+            t = float(row[tcol])
+        except ValueError:
+            raise IngestError(path, f"row {i}: time {row[tcol]!r} is not a number") from None
+        out.append(_event(path, f"row {i}", m, get, int(round(t * TIME_UNITS[m.time.unit]))))
+    return out
+
+
+def read_tables(src: Path, m: Mapping) -> Recording:
+    """Read the mapped columns of a folder of tables."""
+    if not src.is_dir():
+        raise IngestError(src, "expected the folder holding the mapping's tables")
+    cache: dict = {}
+    ref: tuple[Path, np.ndarray] | None = None
+    biotacs, baselines = {}, {}
+
+    def stream(b, file: str, what: str) -> Stream:
+        nonlocal ref
+        tab = read_table(src / file, m, cache)
+        t = _times(tab, m, ref, own_clock=what == "baseline")
+        if ref is None and what == "frames":
+            ref = (tab.path, t)
+        s = Stream(where=f"{tab.path.name}", time_ns=t, electrodes=tab.data[:, columns(
+            b.electrodes, 19, tab, f"biotac {b.name}: electrodes")])
+        s.columns["electrodes"] = [tab.names[i] for i in columns(b.electrodes, 19, tab, "")]
+        for name in ("pdc", "tdc", "tac"):
+            spec = getattr(b, name)
+            if spec is not None:
+                (c,) = columns(spec, None, tab, f"biotac {b.name}: {name}")
+                setattr(s, name, tab.data[:, c])
+                s.columns[name] = [tab.names[c]]
+        if b.pac is not None:
+            s.pac = tab.data[:, columns(b.pac, 22, tab, f"biotac {b.name}: pac")]
+        return s
+
+    for b in m.biotacs:
+        biotacs[b.name] = stream(b, b.file, "frames")
+        if b.baseline_file:
+            baselines[b.name] = stream(b, b.baseline_file, "baseline")
+    w = m.wrench
+    tab = read_table(src / w.file, m, cache)
+    wt = _times(tab, m, ref)
+    f = tab.data[:, columns(w.force, 3, tab, "wrench.force")] * FORCE_UNITS[w.unit]
+    tq = (tab.data[:, columns(w.torque, 3, tab, "wrench.torque")] if w.torque is not None
+          else np.zeros((len(f), 3)))
+    events = []
+    if m.trials.source == "events":
+        events = read_event_table(src / m.trials.file, m)
+        cache[src / m.trials.file] = None
+    return Recording(source=src, biotacs=biotacs, wrench_where=tab.path.name, wrench_t=wt,
+                     wrench=np.hstack([f, tq]), events=events, baselines=baselines,
+                     files=sorted(cache))

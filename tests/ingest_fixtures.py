@@ -1,0 +1,341 @@
+"""Recordings as labs have them, written by the tests themselves (rosbags and plain text).
+
+- :func:`ros1_from_session`: one of our simulated sessions re-recorded as a lab's ROS 1 bag
+  (``biotac_sensors/BioTacHand`` with both sensors in one message, a ``WrenchStamped`` in the
+  sensor's own frame that reports the reaction, and the lab's own trial marker type with other
+  field and event names), so that ingesting it must give back the same trials.
+- :func:`presses`: synthetic presses whose reference force is the pretrained network's force
+  on the same tared frames, seen through a known rotation and sign: the press stage must find
+  the rotation, the sign, and a near-zero direction error.
+- :func:`ros2_presses` and :func:`table_presses` write those presses as a ROS 2 bag (custom
+  fingertip type, other topic names) and as a 3-finger text-table set (electrodes and force in
+  separate files with the same rows, a no-contact baseline file, no time column).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+BIOTAC_HAND = """Header header
+string hand_id
+biotac_sensors/BioTacData[] bt_data
+biotac_sensors/BioTacTime bt_time
+"""
+BIOTAC_DATA = """string bt_serial
+uint16 bt_position
+uint16 tdc_data
+uint16 tac_data
+uint16 pdc_data
+uint16[22] pac_data
+uint16[19] electrode_data
+"""
+BIOTAC_TIME = """time frame_start_time
+time frame_end_time
+uint32 tdc_ns_offset
+uint32 tac_ns_offset
+uint32 pdc_ns_offset
+uint32[22] pac_ns_offset
+uint32[19] electrode_ns_offset
+"""
+MARKER = """Header header
+string phase
+uint32 trial
+uint16 rep
+float64 angle_deg
+float64 speed_mps
+float64 length_m
+string grip
+float64 grip_n
+"""
+FINGERTIP = """std_msgs/Header header
+int32[] electrode_values
+int32 pressure
+"""
+#: the lab's names for our six trial events
+LAB_EVENTS = {"grasp": "CLOSE", "baseline_start": "HOLD", "baseline_end": "HOLD_END",
+              "perturbation_start": "PUSH", "perturbation_end": "PUSH_END", "release": "OPEN"}
+#: the lab sensor's axes in ours: x_lab = y_ft, y_lab = -x_ft, z_lab = z_ft
+LAB_ROTATION = np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+
+
+def ros1_typestore():
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    ts = get_typestore(Stores.ROS1_NOETIC)
+    typs = {}
+    for text, name in ((BIOTAC_HAND, "biotac_sensors/msg/BioTacHand"),
+                       (BIOTAC_DATA, "biotac_sensors/msg/BioTacData"),
+                       (BIOTAC_TIME, "biotac_sensors/msg/BioTacTime"),
+                       (MARKER, "lab_msgs/msg/TrialMarker")):
+        typs.update(get_types_from_msg(text, name))
+    ts.register(typs)
+    return ts
+
+
+def _time(ts, t_ns: int):
+    return ts.types["builtin_interfaces/msg/Time"](sec=t_ns // 1_000_000_000,
+                                                    nanosec=t_ns % 1_000_000_000)
+
+
+def ros1_from_session(session: Path, bag: Path) -> None:
+    """Our session MCAP as a lab's ROS 1 bag (see the module docstring)."""
+    from rosbags.rosbag1 import Writer
+
+    from stages.logs.reader import decode_biotac, decode_generic, decode_wrench, scan_mcap
+
+    scan = scan_mcap(session)
+    ts = ros1_typestore()
+    T = ts.types
+    left, right = (decode_biotac(scan.topics[t].payloads) for t in ("/biotac/left",
+                                                                     "/biotac/right"))
+    wr = decode_wrench(scan.topics["/object/wrench"].payloads)["wrench"]
+    ev_td = scan.topics["/trial/events"]
+    events = decode_generic(ev_td.schema, scan.schemas[ev_td.schema], ev_td.payloads)
+    msgs = []
+    zeros22, zeros19 = np.zeros(22, np.uint32), np.zeros(19, np.uint32)
+    for i, t in enumerate(scan.topics["/biotac/left"].log_time.tolist()):
+        j = int(np.argmin(np.abs(scan.topics["/biotac/right"].log_time - t)))
+        data = [T["biotac_sensors/msg/BioTacData"](
+            bt_serial=f"BT{k}", bt_position=k, tdc_data=int(s["tdc"][ii]),
+            tac_data=int(s["tac"][ii]), pdc_data=int(s["pdc"][ii]),
+            pac_data=np.clip(s["pac"][ii], 0, 65535).astype(np.uint16),
+            electrode_data=s["electrodes"][ii].astype(np.uint16))
+            for k, (s, ii) in enumerate(((left, i), (right, j)))]
+        msg = T["biotac_sensors/msg/BioTacHand"](
+            header=T["std_msgs/msg/Header"](seq=i, stamp=_time(ts, t), frame_id="hand"),
+            hand_id="lab_hand", bt_data=data, bt_time=T["biotac_sensors/msg/BioTacTime"](
+                frame_start_time=_time(ts, t - 10_000_000), frame_end_time=_time(ts, t),
+                tdc_ns_offset=0, tac_ns_offset=0, pdc_ns_offset=0, pac_ns_offset=zeros22,
+                electrode_ns_offset=zeros19))
+        msgs.append((t, "/biotac_pub", msg, "biotac_sensors/msg/BioTacHand"))
+    # the lab's sensor: its own axes (LAB_ROTATION), and it reports the reaction
+    lab = -np.hstack([wr[:, :3] @ LAB_ROTATION, wr[:, 3:] @ LAB_ROTATION])
+    V = T["geometry_msgs/msg/Vector3"]
+    for i, t in enumerate(scan.topics["/object/wrench"].log_time.tolist()):
+        f = lab[i]
+        msgs.append((t, "/ft_sensor/netft_data", T["geometry_msgs/msg/WrenchStamped"](
+            header=T["std_msgs/msg/Header"](seq=i, stamp=_time(ts, t), frame_id="nano17"),
+            wrench=T["geometry_msgs/msg/Wrench"](force=V(x=f[0], y=f[1], z=f[2]),
+                                                 torque=V(x=f[3], y=f[4], z=f[5]))),
+            "geometry_msgs/msg/WrenchStamped"))
+    for i, ev in enumerate(events):
+        t = ev.header.stamp.sec * 1_000_000_000 + ev.header.stamp.nanosec
+        msgs.append((t, "/experiment/markers", T["lab_msgs/msg/TrialMarker"](
+            header=T["std_msgs/msg/Header"](seq=i, stamp=_time(ts, t), frame_id=""),
+            phase=LAB_EVENTS[ev.event], trial=ev.trial_id, rep=ev.replicate,
+            angle_deg=float(np.degrees(ev.commanded_angle)), speed_mps=ev.speed,
+            length_m=ev.distance, grip=ev.grip_level, grip_n=ev.grip_force),
+            "lab_msgs/msg/TrialMarker"))
+    msgs.sort(key=lambda x: x[0])
+    with Writer(bag) as w:
+        conns = {}
+        for topic, typ in (("/biotac_pub", "biotac_sensors/msg/BioTacHand"),
+                           ("/ft_sensor/netft_data", "geometry_msgs/msg/WrenchStamped"),
+                           ("/experiment/markers", "lab_msgs/msg/TrialMarker")):
+            conns[topic] = w.add_connection(topic, typ, typestore=ts)
+        for t, topic, msg, typ in msgs:
+            w.write(conns[topic], t, ts.serialize_ros1(msg, typ))
+
+
+ROS1_MAPPING = """
+kind = "bag"
+experiment = "perturbation"
+protocol = "ch3"
+source = "test lab (ROS 1 re-recording of a simulated session)"
+contact_angle_deg = 30.0
+
+[time]
+stamp = "header"
+
+[[biotac]]
+name = "left"
+topic = "/biotac_pub"
+electrodes = "bt_data.0.electrode_data"
+pdc = "bt_data.0.pdc_data"
+tdc = "bt_data.0.tdc_data"
+tac = "bt_data.0.tac_data"
+pac = "bt_data.0.pac_data"
+
+[[biotac]]
+name = "right"
+topic = "/biotac_pub"
+electrodes = "bt_data.1.electrode_data"
+pdc = "bt_data.1.pdc_data"
+tdc = "bt_data.1.tdc_data"
+tac = "bt_data.1.tac_data"
+pac = "bt_data.1.pac_data"
+
+[wrench]
+topic = "/ft_sensor/netft_data"
+force = "wrench.force"
+torque = "wrench.torque"
+frame = "nano17"
+sign = "reaction"
+rotation = [[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]
+
+[trials]
+from = "events"
+topic = "/experiment/markers"
+angle_unit = "deg"
+[trials.fields]
+event = "phase"
+trial_id = "trial"
+replicate = "rep"
+commanded_angle = "angle_deg"
+speed = "speed_mps"
+distance = "length_m"
+grip_level = "grip"
+grip_force = "grip_n"
+[trials.names]
+""" + "".join(f'{k} = "{v}"\n' for k, v in LAB_EVENTS.items())
+
+
+# --- presses ----------------------------------------------------------------------------------
+
+
+@dataclass
+class Presses:
+    """Synthetic presses (times in ns on a 100 Hz BioTac clock)."""
+
+    fingers: list[str]
+    t_ns: np.ndarray                    # (n,)
+    electrodes: dict[str, np.ndarray]   # finger -> (n, 19) raw counts
+    pdc: dict[str, np.ndarray]          # finger -> (n,)
+    force: np.ndarray                   # (n, 3) the reference as the sensor reports it
+    rest: dict[str, np.ndarray]         # finger -> (19,)
+    rotation: np.ndarray                # the sensor frame -> the BioTac frame
+    sign: float                         # +1: reports the force on the fingertip, -1: reaction
+    contacts: list[tuple[int, int, str]]  # (first frame, last frame, finger)
+
+
+def presses(fingers: list[str], n_contacts: int, seed: int, checkpoint: Path,
+            sign: float = -1.0) -> Presses:
+    from scipy.spatial.transform import Rotation
+
+    from stages.tactile.force_net import build_model, estimate_forces, read_checkpoint
+
+    rng = np.random.default_rng(seed)
+    model = build_model(read_checkpoint(checkpoint))
+    rot = Rotation.from_euler("zyx", [35.0, -20.0, 50.0], degrees=True).as_matrix()
+    rest = {f: rng.uniform(2200, 3200, 19).round() for f in fingers}
+    pdc0 = {f: float(rng.uniform(1800, 2200)) for f in fingers}
+    gap, press = 60, 70                 # frames: 0.6 s apart, 0.7 s pressed
+    n = gap + n_contacts * (press + gap)
+    el = {f: np.tile(rest[f], (n, 1)) for f in fingers}
+    pdc = {f: np.full(n, pdc0[f]) for f in fingers}
+    force_bt = np.zeros((n, 3))
+    contacts = []
+    for k in range(n_contacts):
+        f = fingers[k % len(fingers)]
+        a = gap + k * (press + gap)
+        shape = np.sin(np.linspace(0, np.pi, press))           # press and release
+        pattern = rng.uniform(0.2, 1.0, 19) * (rng.uniform(0, 1, 19) < 0.6)
+        delta = -np.outer(shape, pattern) * rng.uniform(500, 900)
+        el[f][a:a + press] = (rest[f] + delta).round()
+        pdc[f][a:a + press] = pdc0[f] + (shape * rng.uniform(150, 300)).round()
+        tared = el[f][a:a + press] - rest[f]
+        force_bt[a:a + press] = estimate_forces(model, tared.astype(np.float32),
+                                                pdc[f][a:a + press] - pdc0[f])
+        contacts.append((a, a + press - 1, f))
+    bias = np.array([0.4, -0.3, 1.1])
+    force = sign * force_bt @ rot + bias      # rot.T @ f per row, then the sensor's bias
+    t = (2_000_000_000 + np.arange(n) * 10_000_000).astype(np.int64)
+    return Presses(fingers, t, el, pdc, force, rest, rot, sign, contacts)
+
+
+def ros2_presses(p: Presses, bag: Path, storage: str = "mcap", version: int = 9) -> None:
+    """The presses as a ROS 2 bag: one custom fingertip topic per finger, the F/T at 500 Hz."""
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    ts = get_typestore(Stores.ROS2_HUMBLE)
+    ts.register(get_types_from_msg(FINGERTIP, "lab_msgs/msg/Fingertip"))
+    T = ts.types
+    plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
+    msgs = []
+    for f in p.fingers:
+        for i, t in enumerate(p.t_ns.tolist()):
+            msgs.append((t, f"/hand/{f}/tactile", T["lab_msgs/msg/Fingertip"](
+                header=T["std_msgs/msg/Header"](stamp=_time(ts, t), frame_id=f),
+                electrode_values=p.electrodes[f][i].astype(np.int32),
+                pressure=int(p.pdc[f][i])), "lab_msgs/msg/Fingertip"))
+    V = T["geometry_msgs/msg/Vector3"]
+    for i, t in enumerate(p.t_ns.tolist()):
+        for k in range(5):      # 500 Hz, the frame's value through its 10 ms
+            ft = t - 8_000_000 + 2_000_000 * k
+            fx, fy, fz = p.force[i]
+            msgs.append((ft, "/nano17/wrench", T["geometry_msgs/msg/WrenchStamped"](
+                header=T["std_msgs/msg/Header"](stamp=_time(ts, ft), frame_id="nano17"),
+                wrench=T["geometry_msgs/msg/Wrench"](force=V(x=fx, y=fy, z=fz),
+                                                     torque=V(x=0.0, y=0.0, z=0.0))),
+                "geometry_msgs/msg/WrenchStamped"))
+    msgs.sort(key=lambda x: x[0])
+    with Writer(bag, version=version, storage_plugin=plugin) as w:
+        conns = {}
+        for topic, typ in sorted({(m[1], m[3]) for m in msgs}):
+            conns[topic] = w.add_connection(topic, typ, typestore=ts)
+        for t, topic, msg, typ in msgs:
+            w.write(conns[topic], t, ts.serialize_cdr(msg, typ))
+
+
+def ros2_mapping(fingers: list[str], types: str = "") -> str:
+    out = ['kind = "bag"', 'experiment = "presses"', 'source = "test lab (ROS 2 presses)"', "",
+           "[time]", 'stamp = "header"', ""]
+    for f in fingers:
+        out += ["[[biotac]]", f'name = "{f}"', f'topic = "/hand/{f}/tactile"',
+                'electrodes = "electrode_values"', 'pdc = "pressure"', ""]
+    out += ["[wrench]", 'topic = "/nano17/wrench"', 'force = "wrench.force"',
+            'torque = "wrench.torque"', 'frame = "nano17"', 'sign = "applied"', "",
+            "[trials]", 'from = "force"', "threshold = 0.3", "min_contact_s = 0.2",
+            "tare_s = 0.2", "rest_s = 0.3", ""]
+    return "\n".join(out) + types
+
+
+def table_presses(p: Presses, folder: Path, baseline_rows: int = 50) -> None:
+    """The presses as a 3-finger text-table set (see the module docstring)."""
+    folder.mkdir(parents=True, exist_ok=True)
+    cols = [f"{f}_e{k}" for f in p.fingers for k in range(1, 20)] + [f"{f}_pdc"
+                                                                      for f in p.fingers]
+    rows = np.hstack([p.electrodes[f] for f in p.fingers] + [p.pdc[f][:, None]
+                                                             for f in p.fingers])
+    with open(folder / "biotac.csv", "w") as fh:
+        fh.write(",".join(cols) + "\n")
+        for r in rows:
+            fh.write(",".join(str(int(v)) for v in r) + "\n")
+    with open(folder / "force.txt", "w") as fh:
+        fh.write("Fx Fy Fz\n")
+        for r in p.force:
+            fh.write(" ".join(f"{v:.9f}" for v in r) + "\n")
+    base = np.hstack([np.tile(p.rest[f], (baseline_rows, 1)) for f in p.fingers]
+                     + [np.full((baseline_rows, 1), p.pdc[f][0]) for f in p.fingers])
+    with open(folder / "baseline.csv", "w") as fh:
+        fh.write(",".join(cols) + "\n")
+        for r in base:
+            fh.write(",".join(str(int(v)) for v in r) + "\n")
+
+
+def table_mapping(fingers: list[str]) -> str:
+    out = ['kind = "table"', 'experiment = "presses"', 'source = "test lab (3-finger tables)"',
+           'name = "three_fingers"', "", "[time]", "rate_hz = 100.0", "start_s = 2.0", ""]
+    for f in fingers:
+        out += ["[[biotac]]", f'name = "{f}"', 'file = "biotac.csv"',
+                f'electrodes = "{f}_e{{k}}"', f'pdc = "{f}_pdc"',
+                'baseline_file = "baseline.csv"', ""]
+    out += ["[wrench]", 'file = "force.txt"', 'force = ["Fx", "Fy", "Fz"]', 'frame = "ati"',
+            'sign = "applied"', "", "[trials]", 'from = "pdc"', "threshold = 30.0",
+            "min_contact_s = 0.2", "tare_s = 0.2", "rest_s = 0.3", ""]
+    return "\n".join(out)
+
+
+def drop_definition(bag: Path, msgtype: str) -> None:
+    """Remove a type's definition from a sqlite3 ROS 2 bag, as older recorders never stored
+    one (rosbag2 before Iron)."""
+    import sqlite3
+
+    (db,) = bag.glob("*.db3")
+    with sqlite3.connect(db) as c:
+        c.execute("DELETE FROM message_definitions WHERE topic_type = ?", (msgtype,))
+        c.execute("UPDATE topics SET type_description_hash = '' WHERE type = ?", (msgtype,))
