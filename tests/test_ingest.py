@@ -119,6 +119,26 @@ def test_ros2_presses_through_the_press_stage(press_data, tmp_path, storage):
     ws.mfm("run", "tactile.presses", *CKPT_SET, timeout=600)
     check_presses(json.loads(ws.out("tactile.presses", "results.json").read_text()),
                   press_data, f"presses_{storage}.mcap")
+    # the report's section: one row per finger and sign convention, the better one marked
+    rep = report_of(ws.out("tactile.presses", "results.json"))
+    ((title, body),) = rep.sections
+    assert title.startswith("Real presses")
+    (t,) = [x[1] for x in body if x[0] == "table"]
+    assert [(r[0], r[1]) for r in t.rows] == [("ff", "as recorded"), ("ff", "flipped (better fit)"),
+                                              ("th", "as recorded"), ("th", "flipped (better fit)")]
+
+
+def report_of(results: Path):
+    from stages.report.build import Report, _presses
+
+    class Ctx:
+        def input(self, stage: str, rel: str) -> Path:
+            assert (stage, rel) == ("tactile.presses", "results.json")
+            return results
+
+    rep = Report()
+    _presses(Ctx(), rep)
+    return rep
 
 
 def test_table_presses_segmented_from_pdc(three_fingers, tmp_path):
@@ -181,6 +201,7 @@ def test_press_stage_without_recordings(tmp_path):
     ws.mfm("run", "tactile.presses", timeout=300)
     assert json.loads(ws.out("tactile.presses", "results.json").read_text())[
         "recordings"] == []
+    assert report_of(ws.out("tactile.presses", "results.json")).sections == []  # says nothing
 
 
 # --- item 2: bad input, a clear error, nothing half written ------------------------------------

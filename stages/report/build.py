@@ -24,7 +24,7 @@ from pipeline.hashing import CODE_VERSION, code_version
 INPUTS = ["tactile.record@ch2", "tactile.record@ch3", "tactile.trials@ch3", "tactile.labels@ch3",
           "tactile.undersample@ch3", "tactile.images@ch3", "tactile.hmm@ch2", "tactile.cnn@ch3",
           "tactile.evaluate@ch3", "tactile.force_benchmark@ch3", "dlo.record@post",
-          "dlo.record@cleat", "dlo.analysis", "dlo.stability"]
+          "dlo.record@cleat", "dlo.analysis", "dlo.stability", "tactile.presses"]
 PUBLISHED = Path(__file__).with_name("dissertation.toml")
 # the latest `make bench` results, where they exist (the pipeline itself times nothing)
 BENCH = {"hmm": "benchmarks/results/bench_hmm.json", "cnn": "benchmarks/results/bench_cnn.json"}
@@ -129,6 +129,7 @@ def report(ctx) -> None:
     _chapter2(ctx, rep, pub, out)
     _chapter3(ctx, rep, pub, out)
     _chapter4(ctx, rep, pub, out)
+    _presses(ctx, rep)
     _simulator_checks(ctx, rep, out)
     prov = _provenance(ctx)
     rep.numbers["provenance"] = prov
@@ -812,6 +813,44 @@ def _chapter4(ctx, rep: Report, pub: dict, out: Path) -> None:
 
 
 # -- the simulator's own checks ------------------------------------------------------------------
+
+
+def _presses(ctx, rep: Report) -> None:
+    """A lab's real presses (mfm ingest): only when there are any."""
+    res = _json(ctx.input("tactile.presses", "results.json"))
+    if not res["recordings"] and "note" not in res:
+        return
+    body = rep.section("Real presses: the ICRA 2019 network against a force/torque reference")
+    body.append(("text", "Each press recording ingested from a lab (docs/ingest.md): every frame "
+                 "of a contact tared by the no-contact window before it; the rotation between the "
+                 "reference sensor's frame and the BioTac's fitted on the even-numbered contacts "
+                 "and the errors measured on the odd-numbered ones, for both sign conventions of "
+                 "the reference; beside the network, the fitting half's mean direction for every "
+                 "test frame (the simplest baseline)."))
+    if "note" in res:
+        body.append(("text", res["note"]))
+    numbers = rep.numbers.setdefault("presses", {})
+    for rec in res["recordings"]:
+        t = Table(f"presses_{rec['file'].removesuffix('.mcap')}",
+                  f"{rec['file']} ({rec['source']}; {rec['contacts']} contacts; the mapping "
+                  f"states the reference's sign as '{rec['ft_sign_stated']}')",
+                  ["finger", "sign", "contacts fit / test", "frames test",
+                   "median error (deg)", "90th pct (deg)", "mean direction, median (deg)",
+                   "|F| ratio, median", "fit median (deg)"])
+        for finger, r in rec["fingers"].items():
+            numbers.setdefault(rec["file"], {})[finger] = r
+            if "conventions" not in r:
+                t.add(finger, "-", f"{r['contacts_fit']} / {r['contacts_test']}",
+                      str(r["frames_test"]), r.get("note", "-"), "-", "-", "-", "-")
+                continue
+            for conv, c in r["conventions"].items():
+                mark = " (better fit)" if conv == r["better_fit"] else ""
+                t.add(finger, conv.replace("_", " ") + mark,
+                      f"{r['contacts_fit']} / {r['contacts_test']}", str(r["frames_test"]),
+                      fmt(c["median_deg"], 1), fmt(c["p90_deg"], 1),
+                      fmt(c["baseline_mean_direction_median_deg"], 1),
+                      fmt(c["magnitude_ratio_median"], 2), fmt(c["fit_median_deg"], 1))
+        body.append(("table", t))
 
 
 def _simulator_checks(ctx, rep: Report, out: Path) -> None:
