@@ -129,12 +129,20 @@ def ros1_from_session(session: Path, bag: Path) -> None:
             angle_deg=float(np.degrees(ev.commanded_angle)), speed_mps=ev.speed,
             length_m=ev.distance, grip=ev.grip_level, grip_n=ev.grip_force),
             "lab_msgs/msg/TrialMarker"))
+    js_td = scan.topics["/wam/joint_states"]
+    for i, (t, js) in enumerate(zip(js_td.log_time.tolist(), decode_generic(
+            js_td.schema, scan.schemas[js_td.schema], js_td.payloads), strict=True)):
+        msgs.append((t, "/wam/joint_states", T["sensor_msgs/msg/JointState"](
+            header=T["std_msgs/msg/Header"](seq=i, stamp=_time(ts, t), frame_id="wam"),
+            name=list(js.name), position=np.asarray(js.position), velocity=np.asarray(
+                js.velocity), effort=np.asarray(js.effort)), "sensor_msgs/msg/JointState"))
     msgs.sort(key=lambda x: x[0])
     with Writer(bag) as w:
         conns = {}
         for topic, typ in (("/biotac_pub", "biotac_sensors/msg/BioTacHand"),
                            ("/ft_sensor/netft_data", "geometry_msgs/msg/WrenchStamped"),
-                           ("/experiment/markers", "lab_msgs/msg/TrialMarker")):
+                           ("/experiment/markers", "lab_msgs/msg/TrialMarker"),
+                           ("/wam/joint_states", "sensor_msgs/msg/JointState")):
             conns[topic] = w.add_connection(topic, typ, typestore=ts)
         for t, topic, msg, typ in msgs:
             w.write(conns[topic], t, ts.serialize_ros1(msg, typ))
@@ -146,6 +154,7 @@ experiment = "perturbation"
 protocol = "ch3"
 source = "test lab (ROS 1 re-recording of a simulated session)"
 contact_angle_deg = 30.0
+joint_topic = "/wam/joint_states"
 
 [time]
 stamp = "header"
@@ -191,6 +200,80 @@ grip_level = "grip"
 grip_force = "grip_n"
 [trials.names]
 """ + "".join(f'{k} = "{v}"\n' for k, v in LAB_EVENTS.items())
+
+
+def tables_from_session(session: Path, folder: Path) -> None:
+    """Our session MCAP as a lab's table export: both BioTacs in one CSV on the left sensor's
+    clock, the wrench (its own 500 Hz clock) and the events in their own files, integer
+    nanosecond times."""
+    from stages.logs.reader import decode_biotac, decode_generic, decode_wrench, scan_mcap
+
+    scan = scan_mcap(session)
+    folder.mkdir(parents=True, exist_ok=True)
+    t = scan.topics["/biotac/left"].log_time
+    left = decode_biotac(scan.topics["/biotac/left"].payloads)
+    rt = scan.topics["/biotac/right"].log_time
+    right = decode_biotac(scan.topics["/biotac/right"].payloads)
+    j = np.array([int(np.argmin(np.abs(rt - x))) for x in t])
+    cols = ["t_ns", *(f"{s}_e{k}" for s in ("L", "R") for k in range(1, 20)), "L_pdc", "R_pdc"]
+    with open(folder / "biotac.csv", "w") as fh:
+        fh.write(",".join(cols) + "\n")
+        for i in range(len(t)):
+            row = [int(t[i]), *left["electrodes"][i], *right["electrodes"][j[i]],
+                   left["pdc"][i], right["pdc"][j[i]]]
+            fh.write(",".join(str(int(v)) for v in row) + "\n")
+    wt = scan.topics["/object/wrench"].log_time
+    w = decode_wrench(scan.topics["/object/wrench"].payloads)["wrench"]
+    with open(folder / "wrench.tsv", "w") as fh:
+        fh.write("t_ns\tfx\tfy\tfz\ttx\tty\ttz\n")
+        for i in range(len(wt)):
+            fh.write("\t".join([str(int(wt[i])), *(repr(float(v)) for v in w[i])]) + "\n")
+    td = scan.topics["/trial/events"]
+    with open(folder / "events.csv", "w") as fh:
+        fh.write("t_ns,trial_id,event,replicate,commanded_angle,speed,distance,grip_level,"
+                 "grip_force\n")
+        for ev in decode_generic(td.schema, scan.schemas[td.schema], td.payloads):
+            te = ev.header.stamp.sec * 1_000_000_000 + ev.header.stamp.nanosec
+            fh.write(f"{te},{ev.trial_id},{ev.event},{ev.replicate},{ev.commanded_angle!r},"
+                     f"{ev.speed!r},{ev.distance!r},{ev.grip_level},{ev.grip_force!r}\n")
+
+
+TABLE_SESSION_MAPPING = """
+kind = "table"
+experiment = "perturbation"
+protocol = "ch3"
+source = "test lab (a table export of a simulated session)"
+contact_angle_deg = 30.0
+
+[time]
+column = "t_ns"
+unit = "ns"
+
+[[biotac]]
+name = "left"
+file = "biotac.csv"
+electrodes = "L_e{k}"
+pdc = "L_pdc"
+
+[[biotac]]
+name = "right"
+file = "biotac.csv"
+electrodes = "R_e{k}"
+pdc = "R_pdc"
+
+[wrench]
+file = "wrench.tsv"
+force = ["fx", "fy", "fz"]
+torque = ["tx", "ty", "tz"]
+frame = "ft_sensor"
+sign = "applied"
+
+[trials]
+from = "events"
+file = "events.csv"
+[trials.fields]
+time = "t_ns"
+"""
 
 
 # --- presses ----------------------------------------------------------------------------------

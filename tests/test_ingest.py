@@ -70,6 +70,40 @@ def test_ros1_sessions_give_back_the_same_trials(tiny_ch3, lab_bags, tmp_path):
     assert "not recorded by this pipeline" in ws.mfm("status", *args, check=False).stdout
 
 
+def test_joint_states_carried_over(tiny_ch3, lab_bags, tmp_path):
+    from stages.logs.reader import decode_generic, scan_mcap
+
+    raw = tmp_path / "data_raw"
+    ingest([lab_bags / "lab-1.bag"], lab_bags / "ros1.toml", raw, tmp_path / "tmp")
+
+    def joints(path: Path):
+        td = scan_mcap(path).topics["/wam/joint_states"]
+        msgs = decode_generic(td.schema, scan_mcap(path).schemas[td.schema], td.payloads)
+        return td.log_time, [m.name for m in msgs], np.array([m.position for m in msgs])
+
+    t0, n0, q0 = joints(tiny_ch3.root / "data_raw/tactile/ch3/session-01.mcap")
+    t1, n1, q1 = joints(raw / "tactile/ch3/session-01.mcap")
+    assert np.array_equal(t0, t1) and n0 == n1 and np.array_equal(q0, q1)
+
+
+def test_table_sessions_give_back_the_same_trials(tiny_ch3, tmp_path):
+    sim = copy_workspace(tiny_ch3, tmp_path / "sim")
+    ws = project_workspace(tmp_path / "lab")
+    srcs = []
+    for s in (1, 2):
+        fx.tables_from_session(tiny_ch3.root / f"data_raw/tactile/ch3/session-0{s}.mcap",
+                               tmp_path / f"export-{s}")
+        srcs.append(str(tmp_path / f"export-{s}"))
+    (tmp_path / "tables.toml").write_text(fx.TABLE_SESSION_MAPPING)
+    ws.mfm("ingest", *srcs, "--map", str(tmp_path / "tables.toml"))
+    args = ("--profile", "paper", *TINY_CH3)
+    ws.mfm("run", "tactile.trials@ch3", *args, timeout=600)
+    sim.mfm("run", "tactile.trials@ch3", *args, timeout=600)
+    for f in ("trials.parquet", "electrodes.npy", "pdc.npy", "wrench.npy", "time_ns.npy"):
+        assert ws.out("tactile.trials@ch3", f).read_bytes() == \
+            sim.out("tactile.trials@ch3", f).read_bytes(), f
+
+
 def test_provenance_and_no_machine_paths(lab_bags, tmp_path):
     from stages.logs.reader import scan_mcap
 

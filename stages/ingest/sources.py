@@ -44,6 +44,7 @@ class Recording:
     events: list[dict]                  # {time_ns, trial_id, event (ours), attributes...}
     baselines: dict[str, Stream] = field(default_factory=dict)
     files: list[Path] = field(default_factory=list)   # every file read (provenance)
+    joints: list[tuple] = field(default_factory=list)  # (t_ns, names, position, velocity, effort)
 
 
 # --- bags -------------------------------------------------------------------------------------
@@ -99,6 +100,8 @@ def read_bag(src: Path, m: Mapping) -> Recording:
     wanted = {b.topic for b in m.biotacs} | {m.wrench.topic}
     if m.trials.source == "events" and m.trials.topic:
         wanted.add(m.trials.topic)
+    if m.joint_topic:
+        wanted.add(m.joint_topic)
     try:
         reader = AnyReader(open_paths, default_typestore=default)
         reader.open()
@@ -178,7 +181,7 @@ def read_bag(src: Path, m: Mapping) -> Recording:
             s.pac = field_of(b.topic, items, b.pac, 22)
         biotacs[b.name] = s
     w = m.wrench
-    items = msgs[w.topic]
+    items = items_w = msgs[w.topic]
     if not items:
         raise IngestError(src, f"topic {w.topic}: no messages")
     scale = FORCE_UNITS[w.unit]
@@ -195,8 +198,20 @@ def read_bag(src: Path, m: Mapping) -> Recording:
         t_ev = stamps(topic, msgs[topic])
         for (t_ns, (_, x)) in zip(t_ev, msgs[topic], strict=True):
             events.append(_event(src, f"topic {topic}", m, lambda k, x=x: _get(x, k), int(t_ns)))
+    joints = []
+    if m.joint_topic:
+        items = msgs[m.joint_topic]
+        try:
+            joints = [(int(t), [str(n) for n in x.name], *(np.asarray(getattr(x, k), float)
+                                                          for k in ("position", "velocity",
+                                                                    "effort")))
+                      for t, (_, x) in zip(stamps(m.joint_topic, items), items, strict=True)]
+        except AttributeError as e:
+            raise IngestError(src, f"topic {m.joint_topic}: not a sensor_msgs/JointState ({e})"
+                              ) from None
     return Recording(source=src, biotacs=biotacs, wrench_where=f"{src.name}, topic {w.topic}",
-                     wrench_t=stamps(w.topic, items), wrench=wrench, events=events, files=files)
+                     wrench_t=stamps(w.topic, items_w), wrench=wrench, events=events,
+                     files=files, joints=joints)
 
 
 def _event(src: Path, where: str, m: Mapping, get, t_ns: int) -> dict:
@@ -235,6 +250,7 @@ class Table:
     path: Path
     names: list[str]
     data: np.ndarray                    # (rows, columns) float64
+    ns_time: np.ndarray | None = None   # the time column parsed exactly (time.unit = "ns")
 
 
 def read_table(path: Path, m: Mapping, cache: dict) -> Table:
@@ -257,6 +273,10 @@ def read_table(path: Path, m: Mapping, cache: dict) -> Table:
         names = []
     ncol = len(names) if names else len(body[0].split(delim) if delim else body[0].split())
     data = np.empty((len(body), ncol))
+    # integer nanoseconds since an epoch (about 1.6e18) do not survive float64: parse exactly
+    tcol = (names.index(str(m.time.column)) if m.time.unit == "ns" and names
+            and str(m.time.column) in names else None)
+    ns = np.zeros(len(body), np.int64) if tcol is not None else None
     for i, ln in enumerate(body):
         cells = ln.split(delim) if delim else ln.split()
         row = i + (2 if m.header else 1)
@@ -267,9 +287,15 @@ def read_table(path: Path, m: Mapping, cache: dict) -> Table:
         except ValueError:
             bad = next(c for c in cells if c.strip() and not _is_float(c))
             raise IngestError(path, f"row {row}: {bad.strip()!r} is not a number") from None
+        if ns is not None:
+            try:
+                ns[i] = int(cells[tcol])
+            except ValueError:
+                raise IngestError(path, f"row {row}: time {cells[tcol].strip()!r} is not whole "
+                                        f"nanoseconds (time.unit = \"ns\")") from None
     if not names:
         names = [str(k + 1) for k in range(ncol)]
-    t = Table(path, names, data)
+    t = Table(path, names, data, ns)
     cache[path] = t
     return t
 
@@ -324,6 +350,8 @@ def _times(table: Table, m: Mapping, ref: tuple[Path, np.ndarray] | None,
     tm = m.time
     if tm.column is not None and (str(tm.column) in table.names or isinstance(tm.column, int)):
         (c,) = columns(tm.column, None, table, "time.column")
+        if table.ns_time is not None:
+            return table.ns_time
         t = table.data[:, c]
         if not np.isfinite(t).all():
             r = int(np.argmax(~np.isfinite(t)))
@@ -383,10 +411,11 @@ def read_event_table(path: Path, m: Mapping) -> list[dict]:
                 raise IngestError(path, f"row {i}: column {k!r}: {v!r} is not a number") from None
 
         try:
-            t = float(row[tcol])
+            t_ns = (int(row[tcol]) if m.time.unit == "ns" else
+                    int(round(float(row[tcol]) * TIME_UNITS[m.time.unit])))
         except ValueError:
             raise IngestError(path, f"row {i}: time {row[tcol]!r} is not a number") from None
-        out.append(_event(path, f"row {i}", m, get, int(round(t * TIME_UNITS[m.time.unit]))))
+        out.append(_event(path, f"row {i}", m, get, t_ns))
     return out
 
 

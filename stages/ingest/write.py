@@ -186,6 +186,14 @@ def write_session(rec: Recording, m: Mapping, session: int, path: Path) -> dict:
                                         ("left", "right"), strict=True):
         msgs += _biotac_msgs(topic, frame, s)
     msgs += _wrench_msgs("/object/wrench", "ft_sensor", rec.wrench_t, in_ft_frame(rec, m))
+    topics = dict(PERTURBATION_TOPICS)
+    if rec.joints:
+        topics["/wam/joint_states"] = "sensor_msgs/msg/JointState"
+        check_times(f"{rec.source.name}, topic {m.joint_topic}",
+                    np.array([j[0] for j in rec.joints], np.int64), False, False)
+        msgs += [(t, "/wam/joint_states", cdr.joint_state(t, "wam_base", names, pos.tolist(),
+                                                          vel.tolist(), eff.tolist()))
+                 for t, names, pos, vel, eff in rec.joints]
     trials = set()
     for ev in rec.events:
         try:
@@ -205,7 +213,9 @@ def write_session(rec: Recording, m: Mapping, session: int, path: Path) -> dict:
         "contact_angle_deg": m.contact_angle_deg, "ft_sensor": m.wrench.frame,
         "wrench_rate_hz": _rate(rec.wrench_t), "joint_rate_hz": "none",
         "absent_fields": absent_fields(rec)}, "ingest": provenance(rec, m)}
-    _write(path, PERTURBATION_TOPICS, meta, msgs)
+    if rec.joints:
+        meta["session"]["joint_rate_hz"] = _rate(np.array([j[0] for j in rec.joints]))
+    _write(path, topics, meta, msgs)
     return {"trials": len(trials), "frames": len(next(iter(rec.biotacs.values())).time_ns)}
 
 
