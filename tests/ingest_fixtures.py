@@ -50,6 +50,16 @@ float64 length_m
 string grip
 float64 grip_n
 """
+BIOTAC_ALL = """Header header
+sr_robot_msgs/Biotac[5] tactiles
+"""
+SR_BIOTAC = """int16 pac0
+int16 pac1
+int16 pdc
+int16 tac
+int16 tdc
+int16[] electrodes
+"""
 FINGERTIP = """std_msgs/Header header
 int32[] electrode_values
 int32 pressure
@@ -362,6 +372,53 @@ def ros2_presses(p: Presses, bag: Path, storage: str = "mcap", version: int = 9)
             conns[topic] = w.add_connection(topic, typ, typestore=ts)
         for t, topic, msg, typ in msgs:
             w.write(conns[topic], t, ts.serialize_cdr(msg, typ))
+
+
+def ros1_shadow_presses(p: Presses, bag: Path) -> None:
+    """The presses as a Shadow hand's ROS 1 bag: sr_robot_msgs/BiotacAll (five fingertips per
+    message, ours in slots 0 and 3) and a WrenchStamped at the BioTac's rate."""
+    from rosbags.rosbag1 import Writer
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    ts = get_typestore(Stores.ROS1_NOETIC)
+    typs = get_types_from_msg(BIOTAC_ALL, "sr_robot_msgs/msg/BiotacAll")
+    typs.update(get_types_from_msg(SR_BIOTAC, "sr_robot_msgs/msg/Biotac"))
+    ts.register(typs)
+    T = ts.types
+    slots = {f: (0, 3)[k] for k, f in enumerate(p.fingers)}
+    V = T["geometry_msgs/msg/Vector3"]
+    with Writer(bag) as w:
+        ca = w.add_connection("/rh/tactile", "sr_robot_msgs/msg/BiotacAll", typestore=ts)
+        cw = w.add_connection("/ft/netft", "geometry_msgs/msg/WrenchStamped", typestore=ts)
+        for i, t in enumerate(p.t_ns.tolist()):
+            tips = []
+            for k in range(5):
+                f = next((f for f, s in slots.items() if s == k), None)
+                el = (p.electrodes[f][i] if f else np.zeros(19)).astype(np.int16)
+                tips.append(T["sr_robot_msgs/msg/Biotac"](
+                    pac0=0, pac1=0, pdc=int(p.pdc[f][i]) if f else 0, tac=0, tdc=0,
+                    electrodes=el))
+            hdr = T["std_msgs/msg/Header"](seq=i, stamp=_time(ts, t), frame_id="rh")
+            w.write(ca, t, ts.serialize_ros1(T["sr_robot_msgs/msg/BiotacAll"](
+                header=hdr, tactiles=tips), "sr_robot_msgs/msg/BiotacAll"))
+            fx, fy, fz = p.force[i]
+            w.write(cw, t, ts.serialize_ros1(T["geometry_msgs/msg/WrenchStamped"](
+                header=hdr, wrench=T["geometry_msgs/msg/Wrench"](
+                    force=V(x=fx, y=fy, z=fz), torque=V(x=0.0, y=0.0, z=0.0))),
+                "geometry_msgs/msg/WrenchStamped"))
+
+
+def shadow_mapping(fingers: list[str]) -> str:
+    out = ['kind = "bag"', 'experiment = "presses"', 'source = "test lab (Shadow hand)"', ""]
+    for k, f in enumerate(fingers):
+        slot = (0, 3)[k]
+        out += ["[[biotac]]", f'name = "{f}"', 'topic = "/rh/tactile"',
+                f'electrodes = "tactiles.{slot}.electrodes"', f'pdc = "tactiles.{slot}.pdc"',
+                ""]
+    out += ["[wrench]", 'topic = "/ft/netft"', 'force = "wrench.force"', 'frame = "ati"',
+            'sign = "applied"', "", "[trials]", 'from = "force"', "threshold = 0.3",
+            "rest_s = 0.3", ""]
+    return "\n".join(out)
 
 
 def ros2_mapping(fingers: list[str], types: str = "") -> str:

@@ -197,6 +197,31 @@ def test_table_presses_segmented_from_pdc(three_fingers, tmp_path):
                   three_fingers, "three_fingers.mcap")
 
 
+def test_ros1_shadow_hand_presses(press_data, tmp_path):
+    """sr_robot_msgs/BiotacAll: five fingertips per message, two of them mapped."""
+    from stages.tactile.presses import read_presses
+
+    fx.ros1_shadow_presses(press_data, tmp_path / "shadow.bag")
+    (tmp_path / "m.toml").write_text(fx.shadow_mapping(press_data.fingers))
+    raw = tmp_path / "data_raw"
+    (res,) = ingest([tmp_path / "shadow.bag"], tmp_path / "m.toml", raw, tmp_path / "tmp",
+                    say=lambda s: None)
+    assert res["contacts"] == 8
+    log = read_presses(raw / "tactile/presses/shadow.mcap")
+    for f in press_data.fingers:
+        assert np.array_equal(log.frames[f]["electrodes"], press_data.electrodes[f])
+        assert np.array_equal(log.frames[f]["time"], press_data.t_ns)
+    assert [c["finger"] for c in log.contacts] == [f for *_, f in press_data.contacts]
+
+
+def test_dry_run_writes_nothing(small_bag, press_data, tmp_path):
+    ws = project_workspace(tmp_path / "ws")
+    (tmp_path / "m.toml").write_text(fx.ros2_mapping(press_data.fingers))
+    r = ws.mfm("ingest", str(small_bag), "--map", str(tmp_path / "m.toml"), "--dry-run")
+    assert "8 contacts" in r.stdout and "dry run: nothing written" in r.stdout
+    assert raw_files(ws.root) == []
+
+
 def test_fit_rotation_against_scipy():
     from scipy.spatial.transform import Rotation
 
