@@ -212,6 +212,62 @@ grip_force = "grip_n"
 """ + "".join(f'{k} = "{v}"\n' for k, v in LAB_EVENTS.items())
 
 
+def ros2_from_session(session: Path, bag: Path) -> None:
+    """Our session MCAP as a lab's ROS 2 bag (sqlite3 storage): our message types under the
+    lab's topic names."""
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    from stages.logs import schemas
+    from stages.logs.reader import scan_mcap
+
+    ts = get_typestore(Stores.ROS2_HUMBLE)
+    for text, name in ((schemas.BIOTAC, "mfm_msgs/msg/BioTac"),
+                       (schemas.TRIAL_EVENT, "mfm_msgs/msg/TrialEvent")):
+        ts.register(get_types_from_msg(text, name))
+    scan = scan_mcap(session)
+    topics = {"/biotac/left": "/lab/finger1/biotac", "/biotac/right": "/lab/finger2/biotac",
+              "/object/wrench": "/lab/nano17", "/trial/events": "/lab/trials"}
+    with Writer(bag, version=9, storage_plugin=StoragePlugin.SQLITE3) as w:
+        conns = {t: w.add_connection(new, scan.topics[t].schema, typestore=ts)
+                 for t, new in topics.items()}
+        msgs = sorted((int(t), k, topic, p) for k, (topic, td) in enumerate(
+            (t, scan.topics[t]) for t in topics)
+            for t, p in zip(td.log_time.tolist(), td.payloads, strict=True))
+        for t, _k, topic, p in msgs:
+            w.write(conns[topic], t, p)     # our payloads are CDR already
+
+
+ROS2_SESSION_MAPPING = """
+kind = "bag"
+experiment = "perturbation"
+protocol = "ch3"
+source = "test lab (ROS 2 re-recording of a simulated session)"
+contact_angle_deg = 30.0
+
+[[biotac]]
+name = "left"
+topic = "/lab/finger1/biotac"
+electrodes = "electrodes"
+pdc = "pdc"
+
+[[biotac]]
+name = "right"
+topic = "/lab/finger2/biotac"
+electrodes = "electrodes"
+pdc = "pdc"
+
+[wrench]
+topic = "/lab/nano17"
+force = "wrench.force"
+torque = "wrench.torque"
+
+[trials]
+from = "events"
+topic = "/lab/trials"
+"""
+
+
 def tables_from_session(session: Path, folder: Path) -> None:
     """Our session MCAP as a lab's table export: both BioTacs in one CSV on the left sensor's
     clock, the wrench (its own 500 Hz clock) and the events in their own files, integer

@@ -70,6 +70,24 @@ def test_ros1_sessions_give_back_the_same_trials(tiny_ch3, lab_bags, tmp_path):
     assert "not recorded by this pipeline" in ws.mfm("status", *args, check=False).stdout
 
 
+def test_ros2_sessions_give_back_the_same_trials(tiny_ch3, tmp_path):
+    sim = copy_workspace(tiny_ch3, tmp_path / "sim")
+    ws = project_workspace(tmp_path / "lab")
+    srcs = []
+    for s in (1, 2):
+        fx.ros2_from_session(tiny_ch3.root / f"data_raw/tactile/ch3/session-0{s}.mcap",
+                             tmp_path / f"bag-{s}")
+        srcs.append(str(tmp_path / f"bag-{s}"))
+    (tmp_path / "ros2.toml").write_text(fx.ROS2_SESSION_MAPPING)
+    ws.mfm("ingest", *srcs, "--map", str(tmp_path / "ros2.toml"))
+    args = ("--profile", "paper", *TINY_CH3)
+    ws.mfm("run", "tactile.trials@ch3", *args, timeout=600)
+    sim.mfm("run", "tactile.trials@ch3", *args, timeout=600)
+    for f in ("trials.parquet", "electrodes.npy", "pdc.npy", "wrench.npy", "time_ns.npy"):
+        assert ws.out("tactile.trials@ch3", f).read_bytes() == \
+            sim.out("tactile.trials@ch3", f).read_bytes(), f
+
+
 def test_joint_states_carried_over(tiny_ch3, lab_bags, tmp_path):
     from stages.logs.reader import decode_generic, scan_mcap
 
@@ -212,6 +230,11 @@ def test_ros1_shadow_hand_presses(press_data, tmp_path):
         assert np.array_equal(log.frames[f]["electrodes"], press_data.electrodes[f])
         assert np.array_equal(log.frames[f]["time"], press_data.t_ns)
     assert [c["finger"] for c in log.contacts] == [f for *_, f in press_data.contacts]
+    ws = project_workspace(tmp_path / "ws")
+    (ws.root / "data_raw").symlink_to(raw)
+    ws.mfm("run", "tactile.presses", *CKPT_SET, timeout=600)
+    check_presses(json.loads(ws.out("tactile.presses", "results.json").read_text()),
+                  press_data, "shadow.mcap")
 
 
 def test_dry_run_writes_nothing(small_bag, press_data, tmp_path):
