@@ -74,6 +74,16 @@ def _parser() -> argparse.ArgumentParser:
     df = sub.add_parser("diff", help="params and metrics against another lock file or git revision")
     df.add_argument("other", help="a lock file, or a git revision (its params.toml and lock)")
     df.add_argument("-C", "--workspace", type=Path, default=None)
+
+    g = sub.add_parser("gc", help="drop run-cache entries and objects no lock references")
+    g.add_argument("-C", "--workspace", type=Path, default=None)
+    g.add_argument("-n", "--dry-run", action="store_true", help="say what would go, remove nothing")
+    pu = sub.add_parser("push", help="copy the run-cache entries the locks use to a remote folder")
+    pu.add_argument("remote", help="a directory (a lab's share, a CI cache folder)")
+    pu.add_argument("-C", "--workspace", type=Path, default=None)
+    pl = sub.add_parser("pull", help="fetch from a remote folder what this workspace's stages need")
+    pl.add_argument("remote")
+    _common(pl)
     return ap
 
 
@@ -278,8 +288,76 @@ def cmd_diff(args: argparse.Namespace) -> int:
     return 0
 
 
+def _size(n: int) -> str:
+    return f"{n / 1e6:.1f} MB" if n >= 1e5 else f"{n} bytes"
+
+
+def cmd_gc(args: argparse.Namespace) -> int:
+    from .store import gc
+    from .workspace import RunLock
+
+    layout = _layout(args)
+    with RunLock(layout):
+        s = gc(layout, dry_run=args.dry_run)
+    verb = "would remove" if args.dry_run else "removed"
+    print(f"gc: {verb} {s.entries} cache entries and {s.objects} objects ({_size(s.bytes)})")
+    return 0
+
+
+def cmd_push(args: argparse.Namespace) -> int:
+    from .store import push
+
+    s = push(_layout(args), args.remote)
+    for n in s.notes:
+        print(f"push: {n}")
+    print(f"push: {s.entries} entries, {s.objects} objects sent ({_size(s.bytes)}), "
+          f"{s.skipped} already there")
+    return 0
+
+
+def cmd_pull(args: argparse.Namespace) -> int:
+    from .store import pull
+    from .workspace import RunLock
+
+    eng = _engine(args, lock_defaults=True)
+    with RunLock(eng.layout):
+        s = pull(eng, args.remote)
+    for n in s.notes:
+        print(f"pull: {n}")
+    print(f"pull: {s.entries} entries, {s.objects} objects fetched ({_size(s.bytes)}); "
+          f"`mfm run` restores them")
+    return 0
+
+
 COMMANDS = {"run": cmd_run, "status": cmd_status, "dag": cmd_dag, "show": cmd_show,
-            "verify": cmd_verify, "diff": cmd_diff}
+            "verify": cmd_verify, "diff": cmd_diff, "gc": cmd_gc, "push": cmd_push,
+            "pull": cmd_pull}
+
+
+def _workspace_commands() -> dict[str, str]:
+    """The workspace's own commands (params.toml [mfm] commands) and their one-line help."""
+    import importlib
+    import tomllib
+
+    from .workspace import find_root
+
+    try:
+        root = find_root()
+        with open(root / "params.toml", "rb") as f:
+            specs = tomllib.load(f).get("mfm", {}).get("commands", {})
+    except (MFMError, OSError, tomllib.TOMLDecodeError):
+        return {}
+    if str(root) not in sys.path:
+        sys.path.insert(0, str(root))
+    out = {}
+    for name, spec in sorted(specs.items()):
+        module, _, func = spec.partition(":")
+        try:
+            doc = getattr(importlib.import_module(module), func).__doc__ or ""
+        except Exception as e:  # a broken command must not break --help
+            doc = f"(cannot load {spec}: {e})"
+        out[name] = doc.strip().splitlines()[0] if doc.strip() else spec
+    return out
 
 
 def _extension(name: str):
@@ -316,6 +394,14 @@ def main(argv: list[str] | None = None) -> int:
         ext = _extension(argv[0])
         if ext is not None:
             return int(ext(argv[1:]) or 0)
+    if not argv or argv[0] in ("-h", "--help"):
+        _parser().print_help()
+        ws = _workspace_commands()
+        if ws:
+            print("\nthis workspace's own commands (params.toml [mfm] commands):")
+            for name, doc in ws.items():
+                print(f"  {name:<10}{doc}")
+        return 0 if argv else 2
     args = _parser().parse_args(argv)
     try:
         return COMMANDS[args.cmd](args)

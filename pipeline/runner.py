@@ -39,6 +39,7 @@ from .hashing import (
 from .lockfile import LOCK_VERSION, environment, read_lock, write_json_atomic
 from .params import Params, load_params
 from .registry import Stage, expand, load_declarations
+from .store import adopt
 from .workspace import Layout, RunLock, make_writable_and_remove, stop_on_signals
 
 UP_TO_DATE, FROZEN, RESTORE, RUN, BLOCKED = "up to date", "frozen", "restore", "run", "blocked"
@@ -409,6 +410,7 @@ class Engine:
             for f in files:
                 os.chmod(dest / f, 0o444)
             outputs = manifest(dest, files, self.cache)
+            adopt(self.layout.cache, dest, outputs, self.cache)  # each file stored once
             write_json_atomic(self.layout.cache / f"{d.key}.json", {"outputs": outputs, **meta})
             self._relink(st.name, d.key)
         entry = self._lock_entry(st, d, outputs, meta)

@@ -84,6 +84,7 @@ def ingest(srcs: list[Path], mapping: Path, raw: Path, tmp_root: Path, dry_run: 
 
 
 def main(argv: list[str]) -> int:
+    """``mfm ingest SRC... --map MAP.toml``: a lab's ROS 1/ROS 2 bags or tables -> data_raw/."""
     ap = argparse.ArgumentParser(prog="mfm ingest", description=__doc__.splitlines()[0])
     ap.add_argument("sources", nargs="+", type=Path, metavar="SRC",
                     help="a ROS 1 .bag, a ROS 2 bag folder, or a folder of tables")

@@ -17,6 +17,7 @@ ITEMS = ("index.md", "index.html", "numbers.json", "figures", "tables")
 
 
 def main(argv: list[str] | None = None) -> int:
+    """``mfm publish``: copy a paper-profile report into the repository's reports/."""
     ap = argparse.ArgumentParser(prog="mfm publish", description=__doc__.splitlines()[0])
     ap.add_argument("--source", default="artifacts/report", help="the report stage's output")
     ap.add_argument("--dest", default="reports", help="where the repository keeps its report")
