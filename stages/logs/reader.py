@@ -345,8 +345,11 @@ FAST = {"mfm_msgs/msg/BioTac": decode_biotac, "geometry_msgs/msg/WrenchStamped":
 
 
 def decode_generic(schema_name: str, schema_text: str, payloads: list[bytes]) -> list[object]:
-    """mcap-ros2-support's decoder, message by message (the reference and the fallback)."""
-    from mcap_ros2._dynamic import generate_dynamic
+    """mcap-ros2-support's decoder, message by message (the reference and the fallback), through
+    its public DecoderFactory."""
+    from mcap.records import Schema
+    from mcap_ros2.decoder import DecoderFactory
 
-    decoder = generate_dynamic(schema_name, schema_text)[schema_name]
+    decoder = DecoderFactory().decoder_for(
+        "cdr", Schema(id=1, name=schema_name, encoding="ros2msg", data=schema_text.encode()))
     return [decoder(p) for p in payloads]
