@@ -184,6 +184,16 @@ def tiny_ch3(tmp_path_factory) -> Workspace:
 
 
 CHECKPOINT = SHARED / "reference" / "icra19"
+
+
+def require_checkpoint() -> None:
+    """Skip where ../shared is not beside the checkout (a user's machine); fail in CI (CI=true),
+    which has it, so a broken path never passes as a skip."""
+    if (CHECKPOINT / "model.ckpt.index").exists():
+        return
+    if os.environ.get("CI", "").lower() in ("1", "true", "yes"):
+        pytest.fail(f"{CHECKPOINT}: the ICRA 2019 checkpoint is missing, and CI must have it")
+    pytest.skip(f"the reference checkpoint is not in {CHECKPOINT}")
 #: How the smoke workspace is built (a rerun in a copy must say the same to be up to date).
 SMOKE_ARGS = ("--profile", "smoke", "--set", f'tactile.force_benchmark.checkpoint="{CHECKPOINT}"')
 

@@ -4,11 +4,17 @@ import shutil
 
 import numpy as np
 import pytest
-from conftest import SHARED
+from conftest import SHARED, require_checkpoint
 
 REF = SHARED / "reference" / "icra19"
-needs_ckpt = pytest.mark.skipif(not (REF / "model.ckpt.index").exists(),
-                                reason="the reference checkpoint is not in ../shared")
+
+
+@pytest.fixture
+def needs_ckpt_fixture():
+    require_checkpoint()
+
+
+needs_ckpt = pytest.mark.usefixtures("needs_ckpt_fixture")  # skips locally, fails in CI
 
 SHAPES = {  # ../shared/facts/icra19-force-net.md
     "Conv/weights": (2, 2, 2, 1, 64), "Conv_1/weights": (2, 2, 2, 1, 64),
@@ -161,3 +167,15 @@ def test_retrained_variant_learns_the_simulated_sensor():
     assert data["force"][i] @ data["normal"][i] > 0
     assert np.allclose(data["normal"][i], contact_frame(np.arccos(-data["normal"][i][2]))[0],
                        atol=1e-6)
+
+
+def test_a_missing_checkpoint_skips_here_and_fails_in_ci(monkeypatch, tmp_path):
+    import conftest
+
+    monkeypatch.setattr(conftest, "CHECKPOINT", tmp_path / "nowhere")
+    monkeypatch.setenv("CI", "true")
+    with pytest.raises(pytest.fail.Exception, match="CI must have it"):
+        conftest.require_checkpoint()
+    monkeypatch.delenv("CI")
+    with pytest.raises(pytest.skip.Exception):
+        conftest.require_checkpoint()

@@ -12,7 +12,7 @@ from pathlib import Path
 import ingest_fixtures as fx
 import numpy as np
 import pytest
-from conftest import SHARED, TINY_CH3, copy_workspace, project_workspace
+from conftest import SHARED, TINY_CH3, copy_workspace, project_workspace, require_checkpoint
 
 from stages.ingest.cli import ingest
 from stages.ingest.mapping import IngestError, load_mapping
@@ -28,11 +28,13 @@ def raw_files(root: Path) -> list[Path]:
 
 @pytest.fixture(scope="module")
 def press_data():
+    require_checkpoint()
     return fx.presses(["ff", "th"], 8, seed=1, checkpoint=CKPT)
 
 
 @pytest.fixture(scope="module")
 def three_fingers():
+    require_checkpoint()
     return fx.presses(["ff", "mf", "th"], 9, seed=2, checkpoint=CKPT)
 
 
