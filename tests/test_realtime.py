@@ -33,7 +33,21 @@ def test_gate_and_context_rule(tmp_path):
     ramp = rest[-1] + np.linspace(0, 400, 20)[:, None] * rng.uniform(-1, 1, 19)
     out = [est.update(100 + k, e) for k, e in enumerate(ramp)]
     assert out[-1].active and out[-1].angle_deg is not None and out[-1].act
-    assert 0 <= out[-1].angle_deg < 360 and out[-1].uncertainty_deg >= 0
+    # the streamed angle is the torch model's on scipy's Clough-Tocher image of the change from
+    # the baseline (the estimator's own image maker and fast network are not the reference)
+    from scipy.interpolate import CloughTocher2DInterpolator
+
+    from stages.tactile.images import LAYOUT_XY, pixel_centres
+
+    change = rest[:20].mean(axis=0) - ramp[-1]      # baseline: the first 20 frames
+    gx, gy = pixel_centres()
+    image = CloughTocher2DInterpolator(LAYOUT_XY, change, fill_value=0.0, tol=1e-12,
+                                       maxiter=10_000)(gx.ravel(), gy.ravel()).reshape(20, 20)
+    with torch.no_grad():
+        s, c = mean(torch.from_numpy(image[None, None].astype(np.float32)))[0].tolist()
+    expected = np.degrees(np.arctan2(s, c)) % 360
+    assert abs((out[-1].angle_deg - expected + 180) % 360 - 180) < 1e-3
+    assert out[-1].uncertainty_deg > 0
 
 
 def test_replay_of_a_recorded_session(tiny_ch3, tmp_path):
