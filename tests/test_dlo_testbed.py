@@ -101,7 +101,12 @@ def test_ziegler_nichols_finds_the_ultimate_gain_of_a_sampled_loop():
     zn = ziegler_nichols(probe, 0.05, 20.0, f_star, ratio=1.02, max_probes=40)
     assert zn["k_u"] == pytest.approx(1.0 / c, rel=0.03)
     assert zn["t_u"] == pytest.approx(6 * dt, rel=0.1)
-    assert zn["zn_kp"] == pytest.approx(0.8 * zn["k_u"])
+    # ZN's P gain (0.8 K_u) on this plant: the roots of z^2 - z + c k_P lie inside the unit
+    # circle, so the loop settles on f* (the probe at that gain neither aborts nor rings on)
+    roots = np.roots([1.0, -1.0, c * zn["zn_kp"]])
+    assert np.abs(roots).max() < 1.0
+    f, _dt, aborted = probe(zn["zn_kp"])
+    assert not aborted and abs(f[-200:] - f_star).max() < 1e-3 * f_star
 
 
 def _ros2_codec(msgtype: str):

@@ -73,7 +73,9 @@ def events_of(path):
     return spans
 
 
-def read(path, mode="quarantine"):
+def read(path):
+    """read_session returns the good trials and one error per bad trial; whether an error fails
+    the stage or quarantines its trial is tactile.trials' decision (tested in test_faults)."""
     return read_session(path, Ingest(), Limits())
 
 
