@@ -33,14 +33,14 @@ def test_smoke_pipeline_runs_and_verifies_in_a_copy_elsewhere(smoke, tmp_path):
     assert where not in json.dumps({n: e["metrics"] for n, e in ws.lock()["stages"].items()})
     moved = copy_workspace(ws, tmp_path / "elsewhere" / "ws")
     st = moved.mfm("status")
-    assert "all 24 stages up to date" in st.stdout
+    assert f"all {len(ws.lock()['stages'])} stages up to date" in st.stdout
     r = moved.mfm("verify", timeout=1800)
     assert "verify: all outputs identical" in r.stdout, r.stdout + r.stderr
     lock = ws.lock()
     expected = {"tactile.record@ch2", "tactile.record@ch3", "tactile.hmm@ch2",
                 "tactile.evaluate@ch3", "tactile.linear@ch3", "tactile.force_benchmark@ch3",
                 "dlo.record@post",
-                "dlo.record@cleat", "dlo.analysis", "dlo.stability", "report"}
+                "dlo.record@cleat", "dlo.analysis", "dlo.stability", "tactile.presses", "report"}
     assert expected <= set(lock["stages"])
     bench = lock["stages"]["tactile.force_benchmark@ch3"]["metrics"]
     assert bench["pretrained"] == ("used" if (CHECKPOINT / "model.ckpt.index").exists()
@@ -77,6 +77,8 @@ def test_report_every_cell_has_a_value_and_every_figure_decodes(smoke):
     numbers = json.loads((rep / "numbers.json").read_text())
     assert {"ch2", "ch3", "table_3_1", "table_3_2", "table_4_1", "stability",
             "provenance"} <= set(numbers)
+    # no press recordings in the smoke workspace: the report says nothing of them
+    assert "presses" not in numbers and "Real presses" not in md
 
 
 def test_report_html_loads_in_headless_chromium(smoke):
