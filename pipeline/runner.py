@@ -22,7 +22,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from .child import METRICS_FILE, child_main, preload
+from .child import METRICS_FILE
 from .dag import Graph, build_graph
 from .errors import MFMError
 from .hashing import (
@@ -39,6 +39,7 @@ from .hashing import (
 from .lockfile import LOCK_VERSION, environment, read_lock, write_json_atomic
 from .params import Params, load_params
 from .registry import Stage, expand, load_declarations
+from .scheduler import Scheduler
 from .store import adopt
 from .workspace import Layout, RunLock, make_writable_and_remove, stop_on_signals
 
@@ -422,36 +423,6 @@ class Engine:
         self.outputs_hash.setdefault(st.name, tree_hash(outputs))
         return Outcome(st.name, "ran", wall, meta["peak_memory_mb"], "; ".join(d.reasons))
 
-    def _start(self, st: Stage, d: Decision) -> tuple[Any, Any, Path]:
-        tmp = self.layout.tmp / f"{st.name}-{d.key}-{os.getpid()}"
-        if tmp.exists():
-            make_writable_and_remove(tmp)
-        tmp.mkdir(parents=True)
-        self.layout.logs.mkdir(parents=True, exist_ok=True)
-        inputs = {u: self.input_dirs[u] for u in st.upstream}
-        spec = {
-            "stage": st,
-            "root": self.layout.root,
-            "out": tmp,
-            "params": d.parts["params"],
-            "inputs": inputs,
-            "deps": self.dep_paths(st),
-            "profile": self.params.profile,
-            "log": self.layout.log(st.name),
-            "key": d.key,
-            "executor": self.executor,
-            "workers": self.workers,
-            "engine_pid": os.getpid(),
-        }
-        import multiprocessing
-
-        ctx = multiprocessing.get_context("fork")
-        parent_conn, child_conn = ctx.Pipe(duplex=False)
-        proc = ctx.Process(target=child_main, args=(child_conn, spec), name=f"mfm:{st.name}")
-        proc.start()
-        child_conn.close()
-        return proc, parent_conn, tmp
-
     def run(
         self,
         targets: list[str] | None = None,
@@ -480,7 +451,7 @@ class Engine:
         with RunLock(self.layout, echo=self.echo), stop_on_signals():
             if not dry_run and self.layout.tmp.exists():
                 make_writable_and_remove(self.layout.tmp)  # left by a killed run: never trusted
-            return self._schedule(names, forced, jobs, keep_going, dry_run, t0)
+            return Scheduler(self, names, forced, jobs, keep_going, dry_run).run(t0)
 
     def _eta(self, names: list[str]) -> str:
         prev = [self.lock["stages"].get(n, {}).get("wall_time_s") for n in names]
@@ -488,121 +459,6 @@ class Engine:
         if not known:
             return ""
         return f", ETA ~{sum(known):.0f} s from the last run's times"
-
-    def _schedule(self, names, forced, jobs, keep_going, dry_run, t0) -> RunReport:
-        preload()  # once here, not in every forked stage process
-        running: dict[Any, tuple[str, Any, Path, Decision, float, Any]] = {}
-        try:
-            return self._loop(names, forced, jobs, keep_going, dry_run, t0, running)
-        except KeyboardInterrupt:  # Ctrl-C, or SIGTERM/SIGHUP turned into Interrupted
-            for name, proc, tmp, *_ in running.values():
-                proc.kill()
-                proc.join()
-                if tmp.exists():
-                    make_writable_and_remove(tmp)
-                self.echo(f"interrupted: stopped {name}; nothing of it was kept")
-            self.cache.save()
-            raise
-
-    def _loop(self, names, forced, jobs, keep_going, dry_run, t0, running) -> RunReport:
-        from multiprocessing.connection import wait as wait_for
-
-        stages = self.graph.stages
-        pending = list(names)
-        outcomes: dict[str, Outcome] = {}
-        failed: list[str] = []
-        stop = False
-        total = len(names)
-        counter = 0
-        while pending or running:
-            launched = True
-            while launched and not stop:
-                launched = False
-                for name in list(pending):
-                    st = stages[name]
-                    bad = [u for u in st.upstream if u in failed or (
-                        u in outcomes and outcomes[u].result == "skipped")]
-                    if bad:
-                        pending.remove(name)
-                        outcomes[name] = Outcome(name, "skipped", detail=f"input {bad[0]} failed")
-                        continue
-                    if any(u in pending or any(r[0] == u for r in running.values())
-                           for u in st.upstream if u in names):
-                        continue
-                    if dry_run and any(u not in self.outputs_hash for u in st.upstream):
-                        pending.remove(name)
-                        outcomes[name] = Outcome(name, "would run", detail="an input will rerun")
-                        self.echo(f"would run     {name}: an input will rerun")
-                        continue
-                    if len(running) >= jobs:
-                        break
-                    pending.remove(name)
-                    counter += 1
-                    d = self.decide(st, force=name in forced)
-                    launched = True
-                    if d.state in (UP_TO_DATE, FROZEN):
-                        outcomes[name] = Outcome(name, d.state, detail="; ".join(d.reasons))
-                        if st.recording and not dry_run:
-                            self._record_frozen(st, d)
-                        continue
-                    if dry_run:
-                        verb = "would restore" if d.state == RESTORE else "would run"
-                        outcomes[name] = Outcome(name, verb, detail="; ".join(d.reasons))
-                        if d.state == RESTORE:
-                            self.outputs_hash[name] = "?"  # lets the dry run go on downstream
-                        self.echo(f"{verb:13} {name}: {'; '.join(d.reasons)}")
-                        continue
-                    if d.state == RESTORE:
-                        outcomes[name] = self._restore(st, d)
-                        self.echo(f"[{counter}/{total}] restored {name} from the run-cache")
-                        continue
-                    self.echo(f"[{counter}/{total}] running {name}: {'; '.join(d.reasons)}"
-                              f"{self._eta(pending + [name])}")
-                    proc, conn, tmp = self._start(st, d)
-                    running[proc.sentinel] = (name, proc, tmp, d, time.perf_counter(), conn)
-            if not running:
-                if stop:
-                    for name in pending:
-                        outcomes[name] = Outcome(name, "skipped", detail="run stopped")
-                    pending = []
-                continue
-            ready = wait_for(list(running))
-            for sentinel in ready:
-                name, proc, tmp, d, started, conn = running.pop(sentinel)
-                proc.join()
-                wall = time.perf_counter() - started
-                result: dict[str, Any] = {}
-                try:
-                    if conn.poll():
-                        result = conn.recv()
-                except (EOFError, OSError):
-                    result = {}
-                conn.close()
-                st = stages[name]
-                err = None
-                if proc.exitcode != 0 or not result.get("ok"):
-                    if proc.exitcode and proc.exitcode < 0:
-                        err = f"killed by signal {-proc.exitcode}"
-                    else:
-                        err = result.get("error") or f"exit code {proc.exitcode}"
-                else:
-                    try:
-                        outcomes[name] = self._finish(st, d, tmp, result, wall, name in forced)
-                        self.echo(f"  done {name} in {wall:.2f} s")
-                    except MFMError as e:
-                        err = str(e)
-                if err is not None:
-                    if tmp.exists():
-                        make_writable_and_remove(tmp)
-                    failed.append(name)
-                    log = self.layout.log(name)
-                    outcomes[name] = Outcome(name, "failed", wall, detail=err)
-                    self.echo(f"stage {name} failed: {err}\n  log: {log}")
-                    if not keep_going:
-                        stop = True
-        self.cache.save()
-        order = [n for n in names if n in outcomes]
-        return RunReport([outcomes[n] for n in order], failed, time.perf_counter() - t0)
 
     def _record_frozen(self, st: Stage, d: Decision) -> None:
         """Keep the lock's record of a frozen raw output in step with what is on disk.

@@ -1,0 +1,215 @@
+"""The scheduler: which stage starts next, the stage processes, and what became of each.
+
+A stage starts once every input it needs from this run is finished; up to ``jobs`` stages run
+at once, each in a forked process (pipeline/child.py) writing into artifacts/tmp/. Restores and
+up-to-date stages are decided on the spot. A failure stops new starts (unless ``keep_going``)
+and skips what depends on it. Ctrl-C, SIGTERM or SIGHUP kill the running stages and remove
+their partial outputs. What a run decides and stores is the engine's (runner.py) and the
+run-cache's (store.py); this module only orders and supervises.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from pathlib import Path
+from typing import Any
+
+from .child import child_main, preload
+from .errors import MFMError
+from .workspace import make_writable_and_remove
+
+
+class Running:
+    """A stage process and what the engine needs when it ends."""
+
+    __slots__ = ("name", "proc", "tmp", "decision", "started", "conn")
+
+    def __init__(self, name: str, proc: Any, tmp: Path, decision: Any, conn: Any):
+        self.name, self.proc, self.tmp, self.decision, self.conn = name, proc, tmp, decision, conn
+        self.started = time.perf_counter()
+
+
+def spawn(engine, st, d) -> Running:
+    """Start ``st`` in a forked child process writing into a fresh folder under artifacts/tmp."""
+    import multiprocessing
+
+    tmp = engine.layout.tmp / f"{st.name}-{d.key}-{os.getpid()}"
+    if tmp.exists():
+        make_writable_and_remove(tmp)
+    tmp.mkdir(parents=True)
+    engine.layout.logs.mkdir(parents=True, exist_ok=True)
+    spec = {
+        "stage": st,
+        "root": engine.layout.root,
+        "out": tmp,
+        "params": d.parts["params"],
+        "inputs": {u: engine.input_dirs[u] for u in st.upstream},
+        "deps": engine.dep_paths(st),
+        "profile": engine.params.profile,
+        "log": engine.layout.log(st.name),
+        "key": d.key,
+        "executor": engine.executor,
+        "workers": engine.workers,
+        "engine_pid": os.getpid(),
+    }
+    ctx = multiprocessing.get_context("fork")
+    parent_conn, child_conn = ctx.Pipe(duplex=False)
+    proc = ctx.Process(target=child_main, args=(child_conn, spec), name=f"mfm:{st.name}")
+    proc.start()
+    child_conn.close()
+    return Running(st.name, proc, tmp, d, parent_conn)
+
+
+class Scheduler:
+    """One run over ``names`` (in topological order)."""
+
+    def __init__(self, engine, names: list[str], forced: set[str], jobs: int, keep_going: bool,
+                 dry_run: bool):
+        self.eng, self.names, self.forced = engine, names, forced
+        self.jobs, self.keep_going, self.dry_run = jobs, keep_going, dry_run
+        self.pending = list(names)
+        self.running: dict[Any, Running] = {}
+        self.outcomes: dict[str, Any] = {}
+        self.failed: list[str] = []
+        self.stop = False
+        self.counter = 0
+
+    def run(self, t0: float):
+        from .runner import RunReport
+
+        preload()  # once here, not in every forked stage process
+        try:
+            self._loop()
+        except KeyboardInterrupt:  # Ctrl-C, or SIGTERM/SIGHUP turned into Interrupted
+            for r in self.running.values():
+                r.proc.kill()
+                r.proc.join()
+                if r.tmp.exists():
+                    make_writable_and_remove(r.tmp)
+                self.eng.echo(f"interrupted: stopped {r.name}; nothing of it was kept")
+            self.eng.cache.save()
+            raise
+        self.eng.cache.save()
+        order = [n for n in self.names if n in self.outcomes]
+        return RunReport([self.outcomes[n] for n in order], self.failed,
+                         time.perf_counter() - t0)
+
+    def _loop(self) -> None:
+        from multiprocessing.connection import wait as wait_for
+
+        while self.pending or self.running:
+            while not self.stop and self._launch_some():
+                pass
+            if not self.running:
+                if self.stop:
+                    self._skip_pending("run stopped")
+                continue
+            for sentinel in wait_for(list(self.running)):
+                self._reap(self.running.pop(sentinel))
+
+    def _skip_pending(self, why: str) -> None:
+        from .runner import Outcome
+
+        for name in self.pending:
+            self.outcomes[name] = Outcome(name, "skipped", detail=why)
+        self.pending = []
+
+    def _waits(self, st) -> bool:
+        """An input of ``st`` is still to run (or running) in this run."""
+        busy = self.pending + [r.name for r in self.running.values()]
+        return any(u in busy for u in st.upstream if u in self.names)
+
+    def _launch_some(self) -> bool:
+        """One pass over the pending stages; True when something was decided or started."""
+        from .runner import Outcome
+
+        stages = self.eng.graph.stages
+        launched = False
+        for name in list(self.pending):
+            st = stages[name]
+            bad = [u for u in st.upstream if u in self.failed or (
+                u in self.outcomes and self.outcomes[u].result == "skipped")]
+            if bad:
+                self.pending.remove(name)
+                self.outcomes[name] = Outcome(name, "skipped", detail=f"input {bad[0]} failed")
+                continue
+            if self._waits(st):
+                continue
+            if self.dry_run and any(u not in self.eng.outputs_hash for u in st.upstream):
+                self.pending.remove(name)
+                self.outcomes[name] = Outcome(name, "would run", detail="an input will rerun")
+                self.eng.echo(f"would run     {name}: an input will rerun")
+                continue
+            if len(self.running) >= self.jobs:
+                break
+            self.pending.remove(name)
+            self.counter += 1
+            self._take(st)
+            launched = True
+        return launched
+
+    def _take(self, st) -> None:
+        """Decide ``st`` and act on it: nothing, a restore, a dry-run line, or a process."""
+        from .runner import FROZEN, RESTORE, UP_TO_DATE, Outcome
+
+        eng, name = self.eng, st.name
+        d = eng.decide(st, force=name in self.forced)
+        why = "; ".join(d.reasons)
+        if d.state in (UP_TO_DATE, FROZEN):
+            self.outcomes[name] = Outcome(name, d.state, detail=why)
+            if st.recording and not self.dry_run:
+                eng._record_frozen(st, d)
+            return
+        if self.dry_run:
+            verb = "would restore" if d.state == RESTORE else "would run"
+            self.outcomes[name] = Outcome(name, verb, detail=why)
+            if d.state == RESTORE:
+                eng.outputs_hash[name] = "?"  # lets the dry run go on downstream
+            eng.echo(f"{verb:13} {name}: {why}")
+            return
+        total = len(self.names)
+        if d.state == RESTORE:
+            self.outcomes[name] = eng._restore(st, d)
+            eng.echo(f"[{self.counter}/{total}] restored {name} from the run-cache")
+            return
+        eng.echo(f"[{self.counter}/{total}] running {name}: {why}"
+                 f"{eng._eta(self.pending + [name])}")
+        r = spawn(eng, st, d)
+        self.running[r.proc.sentinel] = r
+
+    def _reap(self, r: Running) -> None:
+        """A stage process ended: store its outputs, or record the failure."""
+        from .runner import Outcome
+
+        eng, name = self.eng, r.name
+        r.proc.join()
+        wall = time.perf_counter() - r.started
+        result: dict[str, Any] = {}
+        try:
+            if r.conn.poll():
+                result = r.conn.recv()
+        except (EOFError, OSError):
+            result = {}
+        r.conn.close()
+        err = None
+        if r.proc.exitcode != 0 or not result.get("ok"):
+            if r.proc.exitcode and r.proc.exitcode < 0:
+                err = f"killed by signal {-r.proc.exitcode}"
+            else:
+                err = result.get("error") or f"exit code {r.proc.exitcode}"
+        else:
+            try:
+                self.outcomes[name] = eng._finish(eng.graph.stages[name], r.decision, r.tmp,
+                                                  result, wall, name in self.forced)
+                eng.echo(f"  done {name} in {wall:.2f} s")
+            except MFMError as e:
+                err = str(e)
+        if err is not None:
+            if r.tmp.exists():
+                make_writable_and_remove(r.tmp)
+            self.failed.append(name)
+            self.outcomes[name] = Outcome(name, "failed", wall, detail=err)
+            eng.echo(f"stage {name} failed: {err}\n  log: {eng.layout.log(name)}")
+            if not self.keep_going:
+                self.stop = True
