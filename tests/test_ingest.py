@@ -183,7 +183,8 @@ def test_ros2_presses_through_the_press_stage(press_data, tmp_path, storage):
 
 
 def report_of(results: Path):
-    from stages.report.build import Report, _presses
+    from stages.report.extras import presses
+    from stages.report.model import Report
 
     class Ctx:
         def input(self, stage: str, rel: str) -> Path:
@@ -191,7 +192,7 @@ def report_of(results: Path):
             return results
 
     rep = Report()
-    _presses(Ctx(), rep)
+    presses(Ctx(), rep)
     return rep
 
 
