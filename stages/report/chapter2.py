@@ -38,8 +38,9 @@ def chapter2(ctx, rep: Report, pub: dict, out: Path) -> None:
     most = float(np.sort(rates)[len(rates) // 2 + len(rates) // 4]) if len(rates) else math.nan
     compare(rep, t, "ch2", "75th-percentile sector error rate", most,
             p["most_sectors_max_error_500ms"], "'at most 13% for most sectors'", pct=True)
-    compare(rep, t, "ch2", "sectors at or below 13%", float(m["sectors_at_most_13pct"]), None,
-            f"of {len(rates)}", digits=0)
+    bound = p["most_sectors_max_error_500ms"]
+    compare(rep, t, "ch2", f"sectors at or below {100 * bound:.0f}%",
+            float((rates <= bound).sum()), None, f"of {len(rates)}", digits=0)
     compare(rep, t, "ch2", "overall error rate at 500 ms", float(m["error_rate_500ms"]), None,
             "not reported as one number", pct=True)
     beta = {round(float(b["beta"])): b for b in m["beta"]}

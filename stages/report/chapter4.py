@@ -90,6 +90,9 @@ def chapter4(ctx, rep: Report, pub: dict, out: Path) -> None:
     cleat = read_json(src / "cleat.json")
     quarantined = {q["run"]: q["reason"] for q in read_json(src / "quarantined.json")}
     stab = read_json(ctx.input("dlo.stability", "stability.json"))
+    ps = pub["stability"]
+    published_verdict = (f"PD {'stable' if ps['pd_absolutely_stable'] else 'not stable'}, "
+                         f"PID {'stable' if ps['pid_absolutely_stable'] else 'not'}")
     fig = np.load(src / "figures.npz")
     body = rep.section("Chapter 4: FT and FVT tension control (simulated WAM and DLOs)")
     p41 = pub["table_4_1"]
@@ -121,9 +124,12 @@ def chapter4(ctx, rep: Report, pub: dict, out: Path) -> None:
     body.append(("table", t))
     if table:
         worst = max(table.values(), key=lambda r: abs(r["force_error_mean_n"]))
+        within = max(abs(v[0]) for k, v in pub["table_4_1"].items() if k != "source"
+                     and k != "f_star_n")
         body.append(("text", "Reading: the simulated controllers hold the tension within "
                      f"{abs(worst['force_error_mean_n']):.2f} N of f* on average (worst: "
-                     f"{worst['controller']} with the {worst['dlo']}; published: within 0.22 N);"
+                     f"{worst['controller']} with the {worst['dlo']}; published: within "
+                     f"{within:.2f} N);"
                      " the FT offset angles and the rise times are compared row by row."))
     ta = Table("ft_axes", pub["ft_axes"]["source"] + " and the offset angle's range",
                ["DLO", "x (N)", "y (N)", "z (N)", "published x / y / z", "offset range (deg)",
@@ -206,7 +212,7 @@ def chapter4(ctx, rep: Report, pub: dict, out: Path) -> None:
             ts.add(f"{dlo.replace('_', ' ')} ({d['k_max_n_per_m']:.3g} N/m)", j,
                    *(f"{r[c]['worst_kmax_re']:.3g} ({fmt(r[c]['stable_fraction'], 0, True)})"
                      for c in ("PD", "PID", "as_run")),
-                   "PD stable, PID not" if dlo == "rope" else "-")
+                   published_verdict if dlo == "rope" else "-")
         ts.add(f"{dlo.replace('_', ' ')}: verdict", "all", *(
             "stable" if d["verdict"][c] else "not stable" for c in ("PD", "PID", "as_run")),
             f"as run: {label}, k_P {g['kp']:.3g} m/s/N")
@@ -224,7 +230,7 @@ def chapter4(ctx, rep: Report, pub: dict, out: Path) -> None:
                  f"every configuration: {fmt(rope['verdict']['PD'])}, at those where 4.4.3's "
                  "diagonal dominance holds (no joint's share a_i b_i negative): "
                  f"{fmt(rope.get('verdict_where_dominant', {}).get('PD'))}; ZN's PID: "
-                 f"{fmt(rope['verdict']['PID'])} (published: PD stable, PID not); the "
+                 f"{fmt(rope['verdict']['PID'])} (published: {published_verdict}); the "
                  f"controller that ran: {fmt(rope['verdict']['as_run'])}. Where the damped "
                  "least-squares inverse drives two joints against each other (a share below "
                  "zero, another above one) the per-joint loops are not the system's and a "
@@ -253,7 +259,8 @@ def chapter4(ctx, rep: Report, pub: dict, out: Path) -> None:
                  "against -1/k_max."))
     ft = [n for n in ("ft-fishing_line", "ft-rope") if f"{n}/t" in fig]
     fvt = [n for n in ("fvt-fishing_line", "fvt-rope") if f"{n}/t" in fig]
-    f_star = float(next(iter(table.values()))["f_star_n"]) if table else 12.5
+    f_star = float(next(iter(table.values()))["f_star_n"]) if table else float(
+        pub["table_4_1"]["f_star_n"])
     figures.twin_series({n: fig[f"{n}/t"] for n in ft}, {n: fig[f"{n}/offset_deg"] for n in ft},
                         {n: fig[f"{n}/inv_cond"] for n in ft}, "offset angle (deg)",
                         "inverse condition number", "Figure 4.8: FT offset angle and "

@@ -122,7 +122,6 @@ def hmm(ctx) -> None:
         "sector_error_rate_500ms": [float(r) for r in rate],
         "sector_error_rate_max": float(rate.max()),
         "sector_with_max_error": int(rate.argmax() + 1),
-        "sectors_at_most_13pct": int((rate <= 0.13).sum()),
         "folds": int(len(folds)),
         "em_iterations_max": int(max(max(r["iterations"]) for r in results)),
         "scored_s_median": float(np.median(frames) * step_s),
