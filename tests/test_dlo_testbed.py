@@ -7,8 +7,9 @@ import random
 import numpy as np
 import pytest
 
-from stages.dlo.tasks import PostGeometry, post_testbed, run_post, ziegler_nichols
+from stages.dlo.tasks import PostGeometry, post_testbed, run_post
 from stages.dlo.testbed import DLO, RobotConfig, Scene
+from stages.dlo.tuning import ziegler_nichols
 from stages.logs import cdr
 from stages.logs.reader import LogError, decode_tension_control
 from stages.logs.schemas import SCHEMAS

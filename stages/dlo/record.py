@@ -129,8 +129,9 @@ def derivative_tau(kp: float, kd: float, n: float) -> float:
 
 def tuned_gains(dlo, robot, post: dict, tune: dict, seed: int) -> tuple[dict, float]:
     """Ziegler-Nichols on the FT loop at the start of the post task (P-only probes)."""
-    from stages.dlo.tasks import PostGeometry, post_probe, ziegler_nichols
+    from stages.dlo.tasks import PostGeometry, post_probe
     from stages.dlo.testbed import Scene
+    from stages.dlo.tuning import ziegler_nichols
 
     geo = PostGeometry(post["f_star"], math.radians(post["omega_deg"]), post["speed"],
                        post["free_length"])
@@ -143,7 +144,7 @@ def tuned_gains(dlo, robot, post: dict, tune: dict, seed: int) -> tuple[dict, fl
 
 def cleat_run(job: dict) -> dict:
     """The figure-eight around the cleat (a worker): the demonstration, then the run."""
-    from stages.dlo.tasks import demonstration, run_cleat
+    from stages.dlo.cleat_task import demonstration, run_cleat
     from stages.dlo.testbed import DLO, Scene
 
     dlo = DLO(**job["dlo"])

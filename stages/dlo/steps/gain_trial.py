@@ -21,8 +21,8 @@ def gain_trial(ctx) -> None:
 
     import numpy as np
 
+    from stages.dlo.cleat_task import CLEAT_PHASES, demonstration, run_cleat
     from stages.dlo.record import derivative_tau, dlo_from, robot_config
-    from stages.dlo.tasks import CLEAT_PHASES, demonstration, run_cleat
     from stages.dlo.testbed import Scene
 
     g = ctx.params.table("dlo.gain_trial")
