@@ -32,17 +32,29 @@ def outputs(m, srcs: list[Path], raw: Path) -> list[Path]:
     return [raw / "tactile" / "presses" / f"{n}.mcap" for n in names]
 
 
-def ingest(srcs: list[Path], mapping: Path, raw: Path, tmp_root: Path, dry_run: bool = False,
-           say=print) -> list[dict]:
-    """Read, check, write and read back every source; move them into ``raw`` together."""
+def convert(job: tuple[Path, Path, int, Path]) -> dict:
+    """Read, check, write and read back one source into ``out`` (a worker's job)."""
     from stages.ingest.sources import read_bag, read_tables
-    from stages.ingest.write import (
-        check,
-        commit,
-        read_back,
-        write_presses,
-        write_session,
-    )
+    from stages.ingest.write import check, read_back, write_presses, write_session
+
+    src, mapping, session, out = job
+    m = load_mapping(mapping)
+    rec = read_bag(src, m) if m.kind == "bag" else read_tables(src, m)
+    check(rec, m)
+    info = (write_session(rec, m, session, out) if m.experiment == "perturbation"
+            else write_presses(rec, m, out))
+    return {**info, "warning_list": read_back(out, m)}
+
+
+def ingest(srcs: list[Path], mapping: Path, raw: Path, tmp_root: Path, dry_run: bool = False,
+           say=print, workers: int | None = None) -> list[dict]:
+    """Convert every source (over ``workers`` processes: they are independent) and move them
+    into ``raw`` together, or none of them."""
+    import os
+    from concurrent.futures import ProcessPoolExecutor
+    from multiprocessing import get_context
+
+    from stages.ingest.write import commit
 
     m = load_mapping(mapping)
     if not srcs:
@@ -57,27 +69,26 @@ def ingest(srcs: list[Path], mapping: Path, raw: Path, tmp_root: Path, dry_run: 
                                  "or ingest under another session number / name)")
     tmp_root.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix="ingest-", dir=tmp_root))
+    jobs = [(src, mapping, m.first_session + k, tmp / final.name)
+            for k, (src, final) in enumerate(zip(srcs, finals, strict=True))]
+    n = min(len(jobs), workers or os.cpu_count() or 1)
     results = []
     try:
-        pairs = []
-        for k, (src, final) in enumerate(zip(srcs, finals, strict=True)):
-            rec = read_bag(src, m) if m.kind == "bag" else read_tables(src, m)
-            check(rec, m)
-            out = tmp / final.name
-            if m.experiment == "perturbation":
-                info = write_session(rec, m, m.first_session + k, out)
-            else:
-                info = write_presses(rec, m, out)
-            warnings = read_back(out, m)
+        if n > 1:
+            with ProcessPoolExecutor(n, mp_context=get_context("fork")) as pool:
+                done = list(pool.map(convert, jobs))
+        else:
+            done = [convert(j) for j in jobs]
+        for src, final, info in zip(srcs, finals, done, strict=True):
+            warnings = info.pop("warning_list")
             for w in warnings:
                 say(f"mfm ingest: warning: {src.name}: {w} (tactile.trials will fail or "
                     f"quarantine it, as tactile.trials.on_bad_trial says)")
             rel = final.relative_to(raw.parent) if final.is_relative_to(raw.parent) else final
             results.append({"source": str(src), "output": str(rel), **info,
                             "warnings": len(warnings)})
-            pairs.append((out, final))
         if not dry_run:
-            commit(pairs)
+            commit([(j[3], final) for j, final in zip(jobs, finals, strict=True)])
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     return results
@@ -92,13 +103,16 @@ def main(argv: list[str]) -> int:
     ap.add_argument("-C", "--workspace", type=Path, default=None)
     ap.add_argument("--dry-run", action="store_true",
                     help="read, check and convert, but write nothing into data_raw/")
+    ap.add_argument("-j", "--workers", type=int, default=None,
+                    help="sources converted at once (default: the CPU count)")
     args = ap.parse_args(argv)
     from pipeline import MFMError
     from pipeline.workspace import Layout, find_root
 
     try:
         layout = Layout.at(find_root(args.workspace))
-        res = ingest(args.sources, args.map, layout.raw, layout.tmp, dry_run=args.dry_run)
+        res = ingest(args.sources, args.map, layout.raw, layout.tmp, dry_run=args.dry_run,
+                     workers=args.workers)
     except (IngestError, MFMError) as e:
         print(f"mfm ingest: {e}\nnothing was written to data_raw/", file=sys.stderr)
         return 2

@@ -32,6 +32,9 @@ class IngestError(Exception):
         self.where, self.what = str(where), what
         super().__init__(f"{where}: {what}")
 
+    def __reduce__(self):  # raised in a worker process, re-raised in the command
+        return (IngestError, (self.where, self.what))
+
 
 @dataclass
 class BioTacMap:

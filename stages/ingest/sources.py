@@ -56,6 +56,22 @@ def _get(msg: object, path: str):
     return msg
 
 
+def _getter(path: str):
+    """``_get`` for one path, parsed once (it runs for every message of a topic)."""
+    from operator import attrgetter, itemgetter
+
+    steps = [itemgetter(int(p)) if p.isdigit() else attrgetter(p) for p in path.split(".")]
+    if len(steps) == 1:
+        return steps[0]
+
+    def get(msg: object):
+        for step in steps:
+            msg = step(msg)
+        return msg
+
+    return get
+
+
 def bag_paths(src: Path) -> tuple[list[Path], list[Path]]:
     """What AnyReader opens for ``src``, and every file to hash for provenance."""
     if src.is_dir():
@@ -147,14 +163,20 @@ def read_bag(src: Path, m: Mapping) -> Recording:
                               ) from None
 
     def field_of(topic: str, items: list, path: str, width: int | None) -> np.ndarray:
+        get = _getter(path)
         try:
-            vals = [_get(x, path) for _, x in items]
+            vals = [get(x) for _, x in items]
         except (AttributeError, IndexError, TypeError) as e:
             typ = type(items[0][1]).__name__ if items else "?"
             raise IngestError(src, f"topic {topic}: no field {path!r} in its messages "
                                    f"({typ}: {e})") from None
+        shapes = {np.shape(v) for v in vals}
+        if len(shapes) > 1:
+            raise IngestError(src, f"topic {topic}: field {path!r}: the messages hold different "
+                                   f"numbers of values ({', '.join(map(str, sorted(shapes)))})")
         try:
-            arr = np.array([np.asarray(v, dtype=np.float64) for v in vals])
+            arr = (np.stack(vals).astype(np.float64) if vals and isinstance(vals[0], np.ndarray)
+                   and len({v.shape for v in vals}) == 1 else np.asarray(vals, np.float64))
         except (ValueError, TypeError) as e:
             raise IngestError(src, f"topic {topic}: field {path!r} is not numeric ({e})") from None
         if width is None and arr.ndim != 1:
