@@ -301,6 +301,9 @@ def cmd_gc(args: argparse.Namespace) -> int:
         s = gc(layout, dry_run=args.dry_run)
     verb = "would remove" if args.dry_run else "removed"
     print(f"gc: {verb} {s.entries} cache entries and {s.objects} objects ({_size(s.bytes)})")
+    if s.adopted:
+        print(f"gc: {s.adopted} kept entries share the object store ({_size(s.saved)} of "
+              f"duplicates freed)")
     return 0
 
 

@@ -50,15 +50,19 @@ def _link_or_copy(src: Path, dst: Path) -> None:
     os.replace(tmp, dst)
 
 
-def adopt(cache_dir: Path, folder: Path, outputs: dict[str, dict[str, Any]], stat_cache=None
-          ) -> int:
+def adopt(cache_dir: Path, folder: Path, outputs: dict[str, dict[str, Any]], stat_cache=None,
+          verify: bool = False) -> int:
     """Store each file of a finished entry once: link it into objects/, or replace it by a link
-    to the object already there. Returns the bytes saved."""
+    to the object already there. Returns the bytes saved. ``verify``: hash a file before it
+    becomes an object (an entry written before the object store; a file that no longer matches
+    its manifest is left alone, and the engine reruns its stage)."""
     import time
 
     saved = 0
     for rel, info in outputs.items():
         path = folder / rel
+        if not path.is_file():
+            continue
         obj = object_path(cache_dir, info["hash"])
         if obj.exists() and obj.stat().st_size == info["size"]:
             if os.path.samefile(obj, path):
@@ -68,6 +72,8 @@ def adopt(cache_dir: Path, folder: Path, outputs: dict[str, dict[str, Any]], sta
             if stat_cache is not None:
                 stat_cache.put(os.path.abspath(path), os.stat(path), time.time_ns(), info["hash"])
         else:
+            if verify and sha256_file(path) != info["hash"]:
+                continue
             obj.parent.mkdir(parents=True, exist_ok=True)
             _link_or_copy(path, obj)
         os.chmod(obj, 0o444)
@@ -108,6 +114,8 @@ class Summary:
     objects: int = 0
     bytes: int = 0
     skipped: int = 0
+    adopted: int = 0            # gc: kept entries linked into the object store
+    saved: int = 0              # gc: bytes those links freed (duplicates across entries)
     notes: list[str] = field(default_factory=list)
 
 
@@ -142,10 +150,13 @@ def gc(layout: Layout, dry_run: bool = False) -> Summary:
     kept_hashes: set[str] = set()
     for k in keys:
         try:
-            kept_hashes |= {v["hash"] for v in json.loads(
-                (cache / f"{k}.json").read_text())["outputs"].values()}
+            outputs = json.loads((cache / f"{k}.json").read_text())["outputs"]
         except (OSError, ValueError, KeyError):
             continue
+        kept_hashes |= {v["hash"] for v in outputs.values()}
+        if not dry_run and (cache / k).is_dir():   # entries from before the object store
+            out.saved += adopt(cache, cache / k, outputs, verify=True)
+            out.adopted += 1
     objdir = cache / OBJECTS
     if objdir.is_dir():
         for obj in sorted(objdir.glob("*/*")):

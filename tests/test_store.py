@@ -133,3 +133,22 @@ def test_help_lists_the_workspace_commands(tmp_path):
     r = ws.mfm("--help")
     assert "gc" in r.stdout and "push" in r.stdout and "pull" in r.stdout
     assert "hello     Say hello to the lab." in r.stdout
+
+
+def test_gc_links_entries_from_before_the_object_store(tmp_path):
+    ws = toy(tmp_path / "ws")
+    ws.mfm("run")
+    cache = ws.root / "artifacts/cache"
+    shutil.rmtree(cache / "objects")          # as a cache written before the object store
+    x = ws.out("gen", "x.txt")
+    assert os.stat(x).st_nlink == 1
+    total = ws.out("total", "sum.txt")
+    os.chmod(total, 0o644)
+    total.write_text("tampered")              # a damaged entry must not become an object
+    r = ws.mfm("gc")
+    assert "5 kept entries share the object store" in r.stdout
+    assert os.stat(x).st_nlink == 2
+    digest = ws.lock()["stages"]["total"]["outputs"]["sum.txt"]["hash"]
+    assert not (cache / "objects" / digest[:2] / digest).exists()
+    r = ws.mfm("run")
+    assert ws.count("total") == 2 and ws.count("gen") == 1   # only the damaged stage reruns
