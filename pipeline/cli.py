@@ -337,9 +337,9 @@ COMMANDS = {"run": cmd_run, "status": cmd_status, "dag": cmd_dag, "show": cmd_sh
             "pull": cmd_pull}
 
 
-def _workspace_commands() -> dict[str, str]:
-    """The workspace's own commands (params.toml [mfm] commands) and their one-line help."""
-    import importlib
+def _command_specs() -> dict[str, str]:
+    """The workspace's own commands: params.toml ``[mfm] commands = {NAME = "module:function"}``
+    (none outside a workspace); the workspace root goes on sys.path so they import."""
     import tomllib
 
     from .workspace import find_root
@@ -352,11 +352,22 @@ def _workspace_commands() -> dict[str, str]:
         return {}
     if str(root) not in sys.path:
         sys.path.insert(0, str(root))
+    return specs
+
+
+def _load(spec: str):
+    import importlib
+
+    module, _, func = spec.partition(":")
+    return getattr(importlib.import_module(module), func)
+
+
+def _workspace_commands() -> dict[str, str]:
+    """The workspace's own commands and their one-line help (for --help)."""
     out = {}
-    for name, spec in sorted(specs.items()):
-        module, _, func = spec.partition(":")
+    for name, spec in sorted(_command_specs().items()):
         try:
-            doc = getattr(importlib.import_module(module), func).__doc__ or ""
+            doc = _load(spec).__doc__ or ""
         except Exception as e:  # a broken command must not break --help
             doc = f"(cannot load {spec}: {e})"
         out[name] = doc.strip().splitlines()[0] if doc.strip() else spec
@@ -364,27 +375,10 @@ def _workspace_commands() -> dict[str, str]:
 
 
 def _extension(name: str):
-    """A command a workspace adds in params.toml: ``[mfm] commands = {NAME = "module:function"}``.
-
-    The function takes the remaining arguments and returns an exit status; the engine itself
-    stays free of domain commands."""
-    import importlib
-    import tomllib
-
-    from .workspace import find_root
-
-    try:
-        root = find_root()
-        with open(root / "params.toml", "rb") as f:
-            spec = tomllib.load(f).get("mfm", {}).get("commands", {}).get(name)
-    except (MFMError, OSError, tomllib.TOMLDecodeError):
-        return None
-    if not spec:
-        return None
-    module, _, func = spec.partition(":")
-    if str(root) not in sys.path:
-        sys.path.insert(0, str(root))
-    return getattr(importlib.import_module(module), func)
+    """A command the workspace adds (``_command_specs``): the function takes the remaining
+    arguments and returns an exit status; the engine itself stays free of domain commands."""
+    spec = _command_specs().get(name)
+    return _load(spec) if spec else None
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -245,7 +245,7 @@ def _fetch(rem: Path, digest: str, size: int, dst: Path, key: str) -> None:
 
 def pull(engine, remote: str | Path) -> Summary:
     """Fetch what this workspace's stages need from the remote, in graph order."""
-    from .runner import BLOCKED, FROZEN, RESTORE, RUN, UP_TO_DATE
+    from .runner import BLOCKED, RESTORE, RUN, UP_TO_DATE
 
     rem = _remote(remote)
     if not (rem / "keys").is_dir():
@@ -298,7 +298,5 @@ def pull(engine, remote: str | Path) -> Summary:
             engine.outputs_hash[name] = tree_hash(meta["outputs"])
         elif d.state == RUN:
             out.notes.append(f"{name}: not on the remote (it will run)")
-        elif d.state == FROZEN:
-            pass
     engine.cache.save()
     return out

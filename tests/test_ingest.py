@@ -52,42 +52,52 @@ def lab_bags(tiny_ch3, tmp_path_factory):
 # --- item 4: a lab's perturbation sessions go through the stages unchanged ---------------------
 
 
-def test_ros1_sessions_give_back_the_same_trials(tiny_ch3, lab_bags, tmp_path):
-    sim = copy_workspace(tiny_ch3, tmp_path / "sim")
-    ws = project_workspace(tmp_path / "lab")
-    r = ws.mfm("ingest", str(lab_bags / "lab-1.bag"), str(lab_bags / "lab-2.bag"),
-               "--map", str(lab_bags / "ros1.toml"))
-    assert "session-01.mcap: " in r.stdout and "3 trials" in r.stdout
-    args = ("--profile", "paper", *TINY_CH3)
-    ws.mfm("run", "tactile.labels@ch3", *args, timeout=600)
-    sim.mfm("run", "tactile.labels@ch3", *args, timeout=600)
-    for f in ("trials.parquet", "electrodes.npy", "pdc.npy", "wrench.npy", "time_ns.npy",
-              "trial_row.npy"):
-        assert ws.out("tactile.trials@ch3", f).read_bytes() == \
-            sim.out("tactile.trials@ch3", f).read_bytes(), f
-    ours, theirs = ws.lock()["stages"], sim.lock()["stages"]
-    # the same trials make the same keys downstream: every later stage is the same computation
-    for st in ("tactile.baseline@ch3", "tactile.labels@ch3"):
-        assert ours[st]["key"] == theirs[st]["key"], st
-    assert "not recorded by this pipeline" in ws.mfm("status", *args, check=False).stdout
+TRIAL_FILES = ("trials.parquet", "electrodes.npy", "pdc.npy", "wrench.npy", "time_ns.npy",
+               "trial_row.npy")
 
 
-def test_ros2_sessions_give_back_the_same_trials(tiny_ch3, tmp_path):
+def ingest_sessions(tiny_ch3, tmp_path: Path, write, mapping: str, target: str,
+                    suffix: str = ""):
+    """tiny_ch3's two sessions written by ``write(session, dest)`` as a lab would have them,
+    ingested into a fresh workspace; ``target`` run there and in a copy of the simulated one."""
     sim = copy_workspace(tiny_ch3, tmp_path / "sim")
     ws = project_workspace(tmp_path / "lab")
     srcs = []
     for s in (1, 2):
-        fx.ros2_from_session(tiny_ch3.root / f"data_raw/tactile/ch3/session-0{s}.mcap",
-                             tmp_path / f"bag-{s}")
-        srcs.append(str(tmp_path / f"bag-{s}"))
-    (tmp_path / "ros2.toml").write_text(fx.ROS2_SESSION_MAPPING)
-    ws.mfm("ingest", *srcs, "--map", str(tmp_path / "ros2.toml"))
+        src = tmp_path / f"src-{s}{suffix}"
+        write(tiny_ch3.root / f"data_raw/tactile/ch3/session-0{s}.mcap", src)
+        srcs.append(str(src))
+    (tmp_path / "map.toml").write_text(mapping)
+    r = ws.mfm("ingest", *srcs, "--map", str(tmp_path / "map.toml"))
     args = ("--profile", "paper", *TINY_CH3)
-    ws.mfm("run", "tactile.trials@ch3", *args, timeout=600)
-    sim.mfm("run", "tactile.trials@ch3", *args, timeout=600)
-    for f in ("trials.parquet", "electrodes.npy", "pdc.npy", "wrench.npy", "time_ns.npy"):
+    ws.mfm("run", target, *args, timeout=600)
+    sim.mfm("run", target, *args, timeout=600)
+    for f in TRIAL_FILES:
         assert ws.out("tactile.trials@ch3", f).read_bytes() == \
             sim.out("tactile.trials@ch3", f).read_bytes(), f
+    return ws, sim, r
+
+
+def test_ros1_sessions_give_back_the_same_trials(tiny_ch3, tmp_path):
+    ws, sim, r = ingest_sessions(tiny_ch3, tmp_path, fx.ros1_from_session, fx.ROS1_MAPPING,
+                                 "tactile.labels@ch3", suffix=".bag")
+    assert "session-01.mcap: " in r.stdout and "3 trials" in r.stdout
+    ours, theirs = ws.lock()["stages"], sim.lock()["stages"]
+    # the same trials make the same keys downstream: every later stage is the same computation
+    for st in ("tactile.baseline@ch3", "tactile.labels@ch3"):
+        assert ours[st]["key"] == theirs[st]["key"], st
+    args = ("--profile", "paper", *TINY_CH3)
+    assert "not recorded by this pipeline" in ws.mfm("status", *args, check=False).stdout
+
+
+def test_ros2_sessions_give_back_the_same_trials(tiny_ch3, tmp_path):
+    ingest_sessions(tiny_ch3, tmp_path, fx.ros2_from_session, fx.ROS2_SESSION_MAPPING,
+                    "tactile.trials@ch3")
+
+
+def test_table_sessions_give_back_the_same_trials(tiny_ch3, tmp_path):
+    ingest_sessions(tiny_ch3, tmp_path, fx.tables_from_session, fx.TABLE_SESSION_MAPPING,
+                    "tactile.trials@ch3")
 
 
 def test_joint_states_carried_over(tiny_ch3, lab_bags, tmp_path):
@@ -104,24 +114,6 @@ def test_joint_states_carried_over(tiny_ch3, lab_bags, tmp_path):
     t0, n0, q0 = joints(tiny_ch3.root / "data_raw/tactile/ch3/session-01.mcap")
     t1, n1, q1 = joints(raw / "tactile/ch3/session-01.mcap")
     assert np.array_equal(t0, t1) and n0 == n1 and np.array_equal(q0, q1)
-
-
-def test_table_sessions_give_back_the_same_trials(tiny_ch3, tmp_path):
-    sim = copy_workspace(tiny_ch3, tmp_path / "sim")
-    ws = project_workspace(tmp_path / "lab")
-    srcs = []
-    for s in (1, 2):
-        fx.tables_from_session(tiny_ch3.root / f"data_raw/tactile/ch3/session-0{s}.mcap",
-                               tmp_path / f"export-{s}")
-        srcs.append(str(tmp_path / f"export-{s}"))
-    (tmp_path / "tables.toml").write_text(fx.TABLE_SESSION_MAPPING)
-    ws.mfm("ingest", *srcs, "--map", str(tmp_path / "tables.toml"))
-    args = ("--profile", "paper", *TINY_CH3)
-    ws.mfm("run", "tactile.trials@ch3", *args, timeout=600)
-    sim.mfm("run", "tactile.trials@ch3", *args, timeout=600)
-    for f in ("trials.parquet", "electrodes.npy", "pdc.npy", "wrench.npy", "time_ns.npy"):
-        assert ws.out("tactile.trials@ch3", f).read_bytes() == \
-            sim.out("tactile.trials@ch3", f).read_bytes(), f
 
 
 def test_provenance_and_no_machine_paths(lab_bags, tmp_path):

@@ -455,9 +455,9 @@ def read_tables(src: Path, m: Mapping) -> Recording:
         t = _times(tab, m, ref, own_clock=what == "baseline")
         if ref is None and what == "frames":
             ref = (tab.path, t)
-        s = Stream(where=f"{tab.path.name}", time_ns=t, electrodes=tab.data[:, columns(
-            b.electrodes, 19, tab, f"biotac {b.name}: electrodes")])
-        s.columns["electrodes"] = [tab.names[i] for i in columns(b.electrodes, 19, tab, "")]
+        cols = columns(b.electrodes, 19, tab, f"biotac {b.name}: electrodes")
+        s = Stream(where=f"{tab.path.name}", time_ns=t, electrodes=tab.data[:, cols])
+        s.columns["electrodes"] = [tab.names[i] for i in cols]
         for name in ("pdc", "tdc", "tac"):
             spec = getattr(b, name)
             if spec is not None:
