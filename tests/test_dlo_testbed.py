@@ -52,6 +52,41 @@ def test_numpy_kinematics_match_pybullet():
         tb.close()
 
 
+@pytest.mark.parametrize("pitch", [0.0, 20.0])
+def test_post_scene_places_the_post_and_holds_the_hand_pitched(pitch):
+    """The post's root and the hand's pitch come from the scene (params [dlo.post] base,
+    hand_pitch_deg): the DLO is tethered under the moved post, the grasp point starts on the
+    cone below it, and the hand's axis (tool z, the DLS step's held orientation) points forward
+    and pitch deg down, by our numpy kinematics; the commanded posture keeps it so through a
+    second of FT control."""
+    from stages.dlo.controllers import FTController
+    from stages.sim.wam import kinematics
+
+    base = (0.84, 0.05, 0.40)
+    tb = post_testbed(ROPE, GEO, RobotConfig(), Scene(post_base=base, hand_pitch_deg=pitch), 0)
+    try:
+        assert tb.anchor[0] == pytest.approx(base[0] - 0.012)
+        assert tb.anchor[1] == pytest.approx(base[1])
+        assert tb.anchor[2] == pytest.approx(base[2] - 0.019 - ROPE.sim_radius - 0.001)
+        a = math.radians(pitch)
+        want = np.array([math.cos(a), 0.0, -math.sin(a)])
+        q = [st[0] for st in tb.p.getJointStates(tb.arm, tb.joints, physicsClientId=tb.cid)]
+        pos, rot, _ = kinematics(q, tb.cfg.tool)
+        assert np.allclose(pos, tb.start_grasp, atol=1e-4)
+        assert np.allclose(rot[:, 2], want, atol=1e-6)
+        tb.settle(0.2)
+        ctl = FTController(0.01, 0.0, dt=tb.dt, v_max=0.2)
+        step = tb.read()
+        for _ in range(500):
+            step = tb.step(ctl.step(np.array([0.0, -12.5, 0.0]), step.force))
+        # the commanded posture holds the orientation (the joints' compliance under the DLO's
+        # pull tilts the actual hand by a degree or two: physics, not the controller)
+        _, rot, _ = kinematics(tb.q_des, tb.cfg.tool)
+        assert np.degrees(np.arccos(np.clip(rot[:, 2] @ want, -1, 1))) < 0.5
+    finally:
+        tb.close()
+
+
 def test_calibrated_wrist_force_is_zero_with_the_dlo_released():
     """Static equilibrium: with nothing on the hand, the calibrated reading removes the hand's
     weight and the bias, leaving noise and the calibration residual (0.01 N)."""
@@ -108,6 +143,41 @@ def test_ziegler_nichols_finds_the_ultimate_gain_of_a_sampled_loop():
     assert np.abs(roots).max() < 1.0
     f, _dt, aborted = probe(zn["zn_kp"])
     assert not aborted and abs(f[-200:] - f_star).max() < 1e-3 * f_star
+
+
+def test_ziegler_nichols_over_a_task_finds_the_smallest_ultimate_gain_along_it():
+    """The same sampled loop with a plant gain that changes along the task (c = 0.5, then 1.0
+    from 2 to 4 s, then 0.5 again, as the arm's configuration changes), its rate limited so an
+    unstable stretch rings in a bounded cycle instead of diverging, and a little sensor noise
+    to start the ringing from: the ultimate gain is 1 / c,
+    2 at the start and the end and 1 in the middle. Judged on the last window (a step probe at
+    one configuration) the bisection finds 2; judged over every window of the whole task, 1,
+    the gain a controller for the whole task must stay under."""
+    dt, f_star = 0.002, 12.5
+
+    def probe(k: float):
+        noise = np.random.default_rng(0).normal(0.0, 0.01, 3000)
+        f = np.zeros(3000)
+        e_prev = f_star
+        for i in range(1, len(f)):
+            c = 1.0 if 1000 <= i < 2000 else 0.5
+            e = f_star - f[i - 1]
+            f[i] = f[i - 1] + np.clip(c * k * e_prev, -1.0, 1.0) + noise[i]
+            e_prev = e
+        return f, dt, False
+
+    last = ziegler_nichols(probe, 0.05, 20.0, f_star, ratio=1.02, max_probes=40)
+    every = ziegler_nichols(probe, 0.05, 20.0, f_star, ratio=1.02, max_probes=40,
+                            judge="every")
+    assert last["k_u"] == pytest.approx(2.0, rel=0.03)
+    assert every["k_u"] == pytest.approx(1.0, rel=0.03)
+    assert every["t_u"] == pytest.approx(6 * dt, rel=0.1)
+    # the oscillating probes say where along the task they rang: below the start's K_u, in a
+    # window that overlaps the unstable stretch
+    rang = [h for h in every["probes"] if h["verdict"] == "sustained" and h["k"] < 2.0]
+    assert rang and all(2.0 < h["at_s"] and h["at_s"] - 1.0 < 4.0 for h in rang)
+    with pytest.raises(ValueError, match="judge"):
+        ziegler_nichols(probe, 0.05, 20.0, f_star, judge="all")
 
 
 def _ros2_codec(msgtype: str):

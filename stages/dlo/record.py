@@ -92,14 +92,14 @@ def post_runs(job: dict) -> list[dict]:
     moves along f_hat at x* u_f, i.e. it is the FT loop with gain x* k_P. Its ZN gains are
     therefore the FT loop's divided by x*."""
     from stages.dlo.tasks import PostGeometry, run_post
-    from stages.dlo.testbed import DLO, Scene
+    from stages.dlo.testbed import DLO
 
     dlo = DLO(**job["dlo"])
     robot = robot_config(job["robot"])
     post, tune = job["post"], job["tuning"]
     geo = PostGeometry(post["f_star"], math.radians(post["omega_deg"]), post["speed"],
                        post["free_length"])
-    scene = Scene()
+    scene = post_scene(post)
     zn, t_tune = tuned_gains(dlo, robot, post, tune, job["seed"])
     out = []
     for ctl in post["controllers"]:
@@ -127,18 +127,31 @@ def derivative_tau(kp: float, kd: float, n: float) -> float:
     return (kd / kp) / n if kd > 0.0 and kp > 0.0 and n > 0.0 else 0.0
 
 
+def post_scene(post: dict):
+    """The post task's scene from ``[dlo.post]``: where the post's root is and how the hand is
+    held (docs/dlo.md, "Placement")."""
+    from stages.dlo.testbed import Scene
+
+    return Scene(kind="post", post_base=tuple(float(x) for x in post["base"]),
+                 hand_pitch_deg=float(post["hand_pitch_deg"]))
+
+
 def tuned_gains(dlo, robot, post: dict, tune: dict, seed: int) -> tuple[dict, float]:
     """Ziegler-Nichols on the FT loop at the start of the post task (P-only probes)."""
     from stages.dlo.tasks import PostGeometry, post_probe
-    from stages.dlo.testbed import Scene
     from stages.dlo.tuning import ziegler_nichols
 
     geo = PostGeometry(post["f_star"], math.radians(post["omega_deg"]), post["speed"],
                        post["free_length"])
     t = time.perf_counter()
-    probe = post_probe(dlo, "FT", geo, robot, Scene(), seed, tune["probe_s"])
+    # "start": the classical step probe at the task's first configuration; "task": each probe
+    # runs the whole post task, judged over every window (the smallest ultimate gain along it)
+    whole = tune["probe"] == "task"
+    seconds = post["duration_s"] if whole else tune["probe_s"]
+    probe = post_probe(dlo, "FT", geo, robot, post_scene(post), seed, seconds)
     zn = ziegler_nichols(probe, tune["k_lo"], tune["k_hi"], post["f_star"],
-                         ratio=tune["ratio"], window_s=tune["window_s"])
+                         ratio=tune["ratio"], window_s=tune["window_s"],
+                         judge="every" if whole else "last")
     return zn, time.perf_counter() - t
 
 

@@ -86,6 +86,9 @@ class Scene:
     post_length: float = 0.102                # cantilevered length
     post_base: tuple[float, float, float] = (0.832, 0.0, 0.35)   # centre of the post's root
     anchor_from_base: float = 0.012           # the tether point, on the post's underside
+    # the hand's orientation, held by the motion controller: pointing forward (tool z = world
+    # x), pitched down by this angle about the world y axis (0 = level)
+    hand_pitch_deg: float = 0.0
     # boat cleat (4.5.2), on a vertical board facing the robot: its two horns are modelled as
     # pegs normal to the board, one above the other, each with a flat head wider than the rope
     # (a horn's overhang) that keeps the rope on it
@@ -96,6 +99,16 @@ class Scene:
     cleat_horn_length: float = 0.15           # how far a horn stands off the board
     cleat_head_radius: float = 0.04
     cleat_head_thickness: float = 0.01
+
+    @property
+    def hand_rot(self) -> np.ndarray:
+        """World <- hand rotation that the motion controller holds."""
+        if self.hand_pitch_deg == 0.0:
+            return HAND_ROT
+        a = math.radians(self.hand_pitch_deg)
+        pitch = np.array([[math.cos(a), 0.0, math.sin(a)], [0.0, 1.0, 0.0],
+                          [-math.sin(a), 0.0, math.cos(a)]])
+        return pitch @ HAND_ROT
 
 
 @dataclass
@@ -196,6 +209,7 @@ class DLOTestbed:
             raise ValueError(f"physics_hz {cfg.physics_hz} must be a multiple of control_hz "
                              f"{cfg.control_hz}")
         self.dt = 1.0 / cfg.control_hz
+        self.hand_rot = self.scene.hand_rot     # the orientation the motion controller holds
         p.resetSimulation(**pc)
         p.setGravity(0, 0, -G, **pc)
         p.setPhysicsEngineParameter(fixedTimeStep=1.0 / cfg.physics_hz, numSubSteps=1,
@@ -238,12 +252,13 @@ class DLOTestbed:
         self.qd_des = np.zeros(7)
 
     def _ik(self, grasp_world: np.ndarray) -> list[float]:
-        """Joint angles with the grasp point at ``grasp_world`` and the hand pointing forward
-        (Newton iterations on our own kinematics from several seeds; of the postures that reach,
-        the one farthest from its joint limits)."""
+        """Joint angles with the grasp point at ``grasp_world`` and the hand in the scene's
+        orientation (Newton iterations on our own kinematics from several seeds; of the
+        postures that reach, the one farthest from its joint limits)."""
         lo = np.array([a for a, _ in WAM_LIMITS]) + 0.05
         hi = np.array([b for _, b in WAM_LIMITS]) - 0.05
         best = None
+        hand = self.hand_rot
         for seed in ([0.0, 0.6, 0.0, 1.8, 0.0, -0.8, 0.0], [0.0, 0.2, 0.0, 2.4, 0.0, -1.0, 0.0],
                      [0.0, -0.3, 0.0, 2.6, 0.0, -0.6, 0.0], [0.0, 0.6, 1.0, 1.8, -1.0, -0.8, 0.0],
                      [0.0, 0.6, -1.0, 1.8, 1.0, -0.8, 0.0], [0.0, 1.0, 0.0, 1.2, 0.0, 0.5, 0.0]):
@@ -251,14 +266,14 @@ class DLOTestbed:
             q[0] = math.atan2(grasp_world[1], grasp_world[0])
             for _ in range(600):
                 pos, rot, jac = kinematics(q, self.cfg.tool)
-                err = np.concatenate([grasp_world - pos, rotvec_error(HAND_ROT, rot)])
+                err = np.concatenate([grasp_world - pos, rotvec_error(hand, rot)])
                 if np.linalg.norm(err) < 1e-11:
                     break
                 dq = jac.T @ np.linalg.solve(jac @ jac.T + 1e-4 * np.eye(6), err)
                 dq *= min(1.0, 0.2 / max(1e-12, float(np.abs(dq).max())))
                 q = np.clip(q + dq, lo, hi)
             pos, rot, _ = kinematics(q, self.cfg.tool)
-            e = np.linalg.norm(pos - grasp_world) + np.linalg.norm(rotvec_error(HAND_ROT, rot))
+            e = np.linalg.norm(pos - grasp_world) + np.linalg.norm(rotvec_error(hand, rot))
             # of the postures that reach, the one farthest from its joint limits
             margin = float(np.min(np.minimum(q - lo, hi - q) / (hi - lo)))
             key = (e > 1e-9, -margin if e <= 1e-9 else e)
@@ -268,7 +283,8 @@ class DLOTestbed:
         pos, rot, _ = kinematics(q, self.cfg.tool)
         if np.linalg.norm(pos - grasp_world) > 1e-5:
             raise RuntimeError(f"DLO testbed: the arm cannot reach {grasp_world.round(3)} "
-                               f"with the hand level (got {pos.round(3)})")
+                               f"with the hand pitched {self.scene.hand_pitch_deg:g} deg "
+                               f"(got {pos.round(3)})")
         return q.tolist()
 
     def _static_box(self, half, pos, quat=(0, 0, 0, 1)) -> int:
@@ -415,7 +431,7 @@ class DLOTestbed:
         p, pc, cfg = self.p, self.pc, self.cfg
         pos, rot, jac = kinematics(self.q_des, cfg.tool)
         v_world = self.task_rot @ np.asarray(v_task, float)
-        qdot, inv_cond = dls_joint_velocity(jac, v_world, rotvec_error(HAND_ROT, rot),
+        qdot, inv_cond = dls_joint_velocity(jac, v_world, rotvec_error(self.hand_rot, rot),
                                             cfg.k_orientation, cfg.dls_damping, self.q_des,
                                             self.limits, cfg.k_joint_limits)
         if hold:

@@ -31,7 +31,7 @@ def oscillation(force_mag: np.ndarray, dt: float, window_s: float = 0.25
 
 def ziegler_nichols(probe, k_lo: float, k_hi: float, f_star: float, ratio: float = 1.2,
                     min_p2p_frac: float = 0.12, max_probes: int = 12,
-                    window_s: float = 1.0) -> dict:
+                    window_s: float = 1.0, judge: str = "last") -> dict:
     """The ultimate gain K_u and period T_u by bisection (in log space) on the proportional
     gain. ``probe(k)`` returns the force-magnitude trace of a P-only step to f* and its time
     step. A probe is "unstable" when its force diverges (the run aborts) or, once it has
@@ -39,7 +39,15 @@ def ziegler_nichols(probe, k_lo: float, k_hi: float, f_star: float, ratio: float
     force in the last ``window_s``, a peak-to-peak above ``min_p2p_frac`` f* and at least 0.9
     times that of the window before. (A saturating probe, held by the 20 cm/s limit, shows as a
     slow limit cycle rather than a divergence: hence windows of a second.)
+
+    ``judge = "last"`` looks at the last window only: the classical experiment, a step probe at
+    one operating point. ``judge = "every"`` looks at every window after 0.9 f* is reached, for
+    a probe that runs a whole task through changing configurations: the plant's gain changes
+    along it, and the loop's ultimate gain is the smallest over the configurations the task
+    passes through (a gain that oscillates anywhere on the task is too high for it).
     ZN's PD rule then gives k_P = 0.8 K_u, k_D = k_P T_u / 8."""
+    if judge not in ("last", "every"):
+        raise ValueError(f"judge {judge!r}: expected 'last' or 'every'")
     history = []
     period = math.nan
 
@@ -53,10 +61,19 @@ def ziegler_nichols(probe, k_lo: float, k_hi: float, f_star: float, ratio: float
         if len(reached) == 0 or len(fm) - reached[0] < int(2 * window_s / dt):
             history.append({"k": k, "verdict": "slow"})
             return False
-        p_last, p_prev, per, crossings = oscillation(fm[reached[0]:], dt, window_s)
-        bad = p_last >= min_p2p_frac * f_star and p_last >= 0.9 * p_prev and crossings >= 4
-        history.append({"k": k, "p2p_last": p_last, "p2p_prev": p_prev, "period_s": per,
-                        "verdict": "sustained" if bad else "decays"})
+        tail = fm[reached[0]:]
+        w = int(round(window_s / dt))
+        ends = [len(tail)] if judge == "last" else range(2 * w, len(tail) + 1, w)
+        for end in ends:
+            p_last, p_prev, per, crossings = oscillation(tail[:end], dt, window_s)
+            bad = p_last >= min_p2p_frac * f_star and p_last >= 0.9 * p_prev and crossings >= 4
+            if bad:
+                break
+        entry = {"k": k, "p2p_last": p_last, "p2p_prev": p_prev, "period_s": per,
+                 "verdict": "sustained" if bad else "decays"}
+        if judge == "every" and bad:
+            entry["at_s"] = float((reached[0] + end) * dt)     # the end of the window that rang
+        history.append(entry)
         if bad and math.isfinite(per):
             period = per
         return bad
