@@ -377,3 +377,48 @@ def test_pd_with_a_filtered_derivative_is_kp_plus_kd_s_over_1_plus_tau_s():
         assert np.polyval(num, s) / np.polyval(den, s) == pytest.approx(
             kp + kd * s / (1 + tau * s), rel=1e-12)
     assert pd(kp, kd, 0.0)[0].tolist() == [kd, kp]
+    # behind the controllers' force low-pass
+    from stages.dlo.stability import with_force_filter
+
+    tf = 0.0032
+    num, den = with_force_filter(pd(kp, kd, tau), tf)
+    for w in (0.1, 50.0, 300.0, 1e4):
+        s = 1j * w
+        assert np.polyval(num, s) / np.polyval(den, s) == pytest.approx(
+            (kp + kd * s / (1 + tau * s)) / (1 + tf * s), rel=1e-12)
+    assert with_force_filter(pd(kp, kd, tau), 0.0)[1].tolist() == pd(kp, kd, tau)[1].tolist()
+
+
+def test_force_lowpass_is_the_discrete_first_order_filter():
+    """LowPass against scipy: y = lfilter([a], [1, -(1 - a)], x) started at the first sample,
+    a = dt / (tau + dt), gain a / (2 - a) at the Nyquist frequency; tau = 0 passes the samples
+    through. The controllers see the filtered force: FT's first command after a step of the
+    measured force moves by a of the unfiltered one."""
+    from scipy.signal import lfilter
+
+    from stages.dlo.controllers import LowPass
+
+    dt, tau = 0.002, 1.0 / (2.0 * math.pi * 50.0)
+    rng = np.random.default_rng(1)
+    x = rng.normal(size=500)
+    lp = LowPass(dt, tau)
+    y = np.array([lp(v) for v in x])
+    a = dt / (tau + dt)
+    ref, _ = lfilter([a], [1.0, -(1.0 - a)], x, zi=[(1.0 - a) * x[0]])
+    np.testing.assert_allclose(y, ref, atol=1e-12)
+    alt = LowPass(dt, tau)
+    yn = np.array([alt(v) for v in (-1.0) ** np.arange(3000)])
+    assert np.abs(yn[-1]) == pytest.approx(a / (2.0 - a), rel=1e-6)
+    none = LowPass(dt, 0.0)
+    assert [float(none(v)) for v in x[:5]] == x[:5].tolist()
+
+    f_star = np.array([0.0, -12.5, 0.0])
+    plain, filt = FTController(0.02, 0.0, dt=dt), FTController(0.02, 0.0, dt=dt, force_tau=tau)
+    for c in (plain, filt):
+        c.step(f_star, f_star)                           # settled: zero error
+    step = f_star + np.array([0.0, -2.0, 0.0])           # the pull rises by 2 N
+    assert filt.step(f_star, step) == pytest.approx(a * plain.step(f_star, step))
+    fvt = FVTController(0.5, 0.0, dt=dt, force_tau=tau)
+    fvt.step(12.5, np.array([0.04, 0.0, 0.0]), f_star)
+    fvt.step(12.5, np.array([0.04, 0.0, 0.0]), step)
+    assert fvt.internals["u_f"] == pytest.approx(0.5 * (12.5 - (12.5 + 2.0 * a)))

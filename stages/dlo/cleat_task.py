@@ -153,7 +153,8 @@ def run_cleat(dlo: DLO, robot: RobotConfig, scene: Scene, cleat: dict, demo: dic
         tb.settle(cleat["settle_s"])
         log.info["rope_length_m"] = tb.length
         ctl = FVTController(cleat["kp"], cleat["kd"], dt=dt, v_max=robot.v_max,
-                            derivative_tau=cleat.get("derivative_tau", 0.0))
+                            derivative_tau=cleat.get("derivative_tau", 0.0),
+                            force_tau=robot.force_tau)
         step = tb.read()
         zero3 = np.zeros(3)
         wall = time.perf_counter()

@@ -20,6 +20,28 @@ def limit_speed(v: np.ndarray, v_max: float) -> np.ndarray:
     return v if s <= v_max or s == 0.0 else v * (v_max / s)
 
 
+class LowPass:
+    """First-order low-pass of a sampled signal, time constant ``tau`` (1 / (1 + tau s),
+    discretised by backward Euler); the first sample passes as it is, ``tau`` = 0 passes every
+    sample. The controllers run the measured force through one (``force_tau``), as a wrist F/T
+    sensor's pipeline does, and their derivative through another."""
+
+    def __init__(self, dt: float, tau: float = 0.0):
+        self.dt, self.tau = dt, tau
+        self.value = None
+
+    def reset(self) -> None:
+        self.value = None
+
+    def __call__(self, x):
+        x = np.asarray(x, dtype=float)
+        if self.value is None or self.tau <= 0.0:
+            self.value = x
+        else:
+            self.value = self.value + self.dt / (self.tau + self.dt) * (x - self.value)
+        return self.value
+
+
 class DerivativeFilter:
     """de/dt of a sampled signal: the backward difference through a first-order low-pass of
     time constant ``tau`` (D(s) = s / (1 + tau s), discretised by backward Euler); ``tau`` = 0
@@ -29,20 +51,17 @@ class DerivativeFilter:
     def __init__(self, dt: float, tau: float = 0.0):
         self.dt, self.tau = dt, tau
         self.prev = None
-        self.value = None
+        self.smooth = LowPass(dt, tau)
 
     def reset(self) -> None:
-        self.prev, self.value = None, None
+        self.prev = None
+        self.smooth.reset()
 
     def __call__(self, x):
         x = np.asarray(x, dtype=float)
         raw = np.zeros_like(x) if self.prev is None else (x - self.prev) / self.dt
         self.prev = x
-        if self.value is None or self.tau <= 0.0:
-            self.value = raw
-        else:
-            self.value = self.value + self.dt / (self.tau + self.dt) * (raw - self.value)
-        return self.value
+        return self.smooth(raw)
 
 
 class FTController:
@@ -50,25 +69,29 @@ class FTController:
 
     u = K_P e_f + K_D de_f/dt, e_f = f* - f, the derivative by finite differences at the
     control rate through a first-order low-pass of time constant ``derivative_tau``
-    (:class:`DerivativeFilter`; 0: unfiltered); u is the commanded end-effector velocity (m/s).
+    (:class:`DerivativeFilter`; 0: unfiltered); the measured force first through a low-pass of
+    time constant ``force_tau`` (0: none); u is the commanded end-effector velocity (m/s).
 
     Sign: f and f* are the DLO's pull on the hand (toward the proximal contact point). Raising
     the tension along a direction means moving the hand away from p, against the pull, so with
     positive gains the command is u = -(K_P e + K_D de/dt): ``direction = -1``."""
 
     def __init__(self, kp: np.ndarray | float, kd: np.ndarray | float, dt: float = 0.002,
-                 v_max: float = 0.2, direction: float = -1.0, derivative_tau: float = 0.0):
+                 v_max: float = 0.2, direction: float = -1.0, derivative_tau: float = 0.0,
+                 force_tau: float = 0.0):
         self.kp = np.broadcast_to(np.asarray(kp, dtype=float), (3,)).copy()
         self.kd = np.broadcast_to(np.asarray(kd, dtype=float), (3,)).copy()
         self.dt, self.v_max, self.direction = dt, v_max, direction
         self.derivative = DerivativeFilter(dt, derivative_tau)
+        self.force = LowPass(dt, force_tau)
         self.last_u = np.zeros(3)      # the PD output before the speed limit
 
     def reset(self) -> None:
         self.derivative.reset()
+        self.force.reset()
 
     def step(self, f_desired: np.ndarray, f_measured: np.ndarray) -> np.ndarray:
-        e = np.asarray(f_desired, dtype=float) - np.asarray(f_measured, dtype=float)   # (4.1)
+        e = np.asarray(f_desired, dtype=float) - self.force(f_measured)               # (4.1)
         de = self.derivative(e)
         u = self.direction * (self.kp * e + self.kd * de)                              # (4.2)
         self.last_u = u
@@ -78,8 +101,8 @@ class FTController:
 class FVTController:
     """Force-Velocity Trajectory control (eqs. 4.4-4.8).
 
-    One PD controller on the force-magnitude error gives u_f (its derivative filtered as in
-    :class:`FTController`); the commanded direction is
+    One PD controller on the force-magnitude error gives u_f (its derivative and the measured
+    force filtered as in :class:`FTController`); the commanded direction is
     (x_hat* - u_f f_hat) / ||.|| (4.6), the commanded speed the desired one (4.7); when the DLO
     is slack (|f| below ``slack_force``) the hand moves along -f_hat (4.8), away from where the
     DLO pulls, to take up the slack. ``internals`` keeps u_f and the angles of Figure 4.9.
@@ -89,18 +112,20 @@ class FVTController:
     control of eq. 4.5 the signed magnitude error is what the text describes."""
 
     def __init__(self, kp: float, kd: float, dt: float = 0.002, v_max: float = 0.2,
-                 slack_force: float = 0.5, derivative_tau: float = 0.0):
+                 slack_force: float = 0.5, derivative_tau: float = 0.0, force_tau: float = 0.0):
         self.kp, self.kd, self.dt, self.v_max = kp, kd, dt, v_max
         self.slack_force = slack_force
         self.derivative = DerivativeFilter(dt, derivative_tau)
+        self.force = LowPass(dt, force_tau)
         self.internals: dict[str, float] = {}
 
     def reset(self) -> None:
         self.derivative.reset()
+        self.force.reset()
 
     def step(self, f_desired: float, xdot_desired: np.ndarray, f_measured: np.ndarray
              ) -> np.ndarray:
-        f = np.asarray(f_measured, dtype=float)
+        f = self.force(f_measured)
         xd = np.asarray(xdot_desired, dtype=float)
         speed = float(np.linalg.norm(xd))
         fmag = float(np.linalg.norm(f))

@@ -110,7 +110,8 @@ def post_runs(job: dict) -> list[dict]:
         log = run_post(dlo, ctl, kp, kd, geo, post["duration_s"], robot, scene, job["seed"],
                        settle_s=post["settle_s"], derivative_tau=tau)
         info = dict(log.info)
-        info.update({"kp": kp, "kd": kd, "derivative_tau_s": tau, "tuning_wall_s": t_tune,
+        info.update({"kp": kp, "kd": kd, "derivative_tau_s": tau, "force_tau_s": robot.force_tau,
+                     "tuning_wall_s": t_tune,
                      "rtf": post["duration_s"] / info["wall_s"],
                      "gain_scale_from_ft_loop": scale,
                      **{k: v for k, v in zn.items() if k != "probes"}})
@@ -177,7 +178,7 @@ def cleat_run(job: dict) -> dict:
     log = run_cleat(dlo, robot, scene, cleat, demo, job["seed"])
     info = dict(log.info)
     info.update({"kp": cleat["kp"], "kd": cleat["kd"], "derivative_tau_s":
-                 cleat["derivative_tau"], "tuning_wall_s": t_tune,
+                 cleat["derivative_tau"], "force_tau_s": robot.force_tau, "tuning_wall_s": t_tune,
                  **{k: v for k, v in zn.items() if k != "probes"}})
     info["rtf"] = float(log.rows[-1][0]) / info["wall_s"] if log.rows else math.nan
     return {"messages": encode_run(log, job["t0_ns"]), "info": info, "probes": zn["probes"],

@@ -40,6 +40,14 @@ def pd(kp: float, kd: float, tau: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     return np.array([kd, kp]), np.array([1.0])                 # kd s + kp
 
 
+def with_force_filter(c: tuple[np.ndarray, np.ndarray], tau: float
+                      ) -> tuple[np.ndarray, np.ndarray]:
+    """A compensator behind the first-order force low-pass 1 / (1 + tau s) the controllers run
+    the measured force through (stages.dlo.controllers.LowPass); tau = 0: unchanged."""
+    num, den = c
+    return (num, np.polymul(den, [tau, 1.0])) if tau > 0.0 else (num, den)
+
+
 def pid(kp: float, ki: float, kd: float) -> tuple[np.ndarray, np.ndarray]:
     return np.array([kd, kp, ki]), np.array([1.0, 0.0])        # (kd s^2 + kp s + ki) / s
 

@@ -114,10 +114,12 @@ def run_post(dlo: DLO, controller: str, kp: float, kd: float, geo: PostGeometry,
                     "free_length_m": geo.free_length, "dlo_length_m": tb.length}
         if controller == "FT":
             ref = ft_cone_reference(geo.f_star, geo.free_length, geo.alpha, geo.omega, t)
-            ctl = FTController(kp, kd, dt=dt, v_max=robot.v_max, derivative_tau=derivative_tau)
+            ctl = FTController(kp, kd, dt=dt, v_max=robot.v_max, derivative_tau=derivative_tau,
+                               force_tau=robot.force_tau)
         elif controller == "FVT":
             vref = fvt_circle_velocity(geo.speed, geo.omega, t)
-            ctl = FVTController(kp, kd, dt=dt, v_max=robot.v_max, derivative_tau=derivative_tau)
+            ctl = FVTController(kp, kd, dt=dt, v_max=robot.v_max, derivative_tau=derivative_tau,
+                                force_tau=robot.force_tau)
         else:
             raise ValueError(f"controller {controller!r}: expected 'FT' or 'FVT'")
         step = tb.read()

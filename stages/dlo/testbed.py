@@ -129,6 +129,12 @@ class RobotConfig:
     k_orientation: float = 2.0
     k_joint_limits: float = 0.0               # null-space joint-limit avoidance gain (1/s)
     v_max: float = 0.2
+    force_filter_hz: float = 0.0              # the controllers' force low-pass cutoff (0: none)
+
+    @property
+    def force_tau(self) -> float:
+        """Time constant of the controllers' first-order force low-pass (s; 0: none)."""
+        return 1.0 / (2.0 * math.pi * self.force_filter_hz) if self.force_filter_hz > 0 else 0.0
 
     @property
     def tool(self) -> tuple[float, float, float]:

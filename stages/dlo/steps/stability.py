@@ -49,6 +49,7 @@ def stability(ctx) -> None:
         pi,
         pid,
         task_rotation,
+        with_force_filter,
     )
     from stages.logs.reader import LogError
     from stages.sim.wam import kinematics
@@ -97,8 +98,10 @@ def stability(ctx) -> None:
                             "derivative_tau_s": float(meta.get("derivative_tau_s", 0.0))}}
         comps = {"PD": pd(gains["PD"]["kp"], gains["PD"]["kd"]),
                  "PID": pid(gains["PID"]["kp"], gains["PID"]["ki"], gains["PID"]["kd"]),
-                 "as_run": pd(gains["as_run"]["kp"], gains["as_run"]["kd"],
-                              gains["as_run"]["derivative_tau_s"])}
+                 "as_run": with_force_filter(pd(gains["as_run"]["kp"], gains["as_run"]["kd"],
+                                                gains["as_run"]["derivative_tau_s"]),
+                                             float(meta.get("force_tau_s", 0.0)))}
+        gains["as_run"]["force_tau_s"] = float(meta.get("force_tau_s", 0.0))
         configs, run_rows = [], []
         for path, run, js in logs:
             m = run["meta"]
