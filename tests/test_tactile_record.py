@@ -137,9 +137,29 @@ def test_same_seed_gives_byte_identical_files(tiny, tmp_path):
 
 
 def test_recording_reports_the_compliance_spread(tiny):
+    """The stage's direction-error metrics are those the quasi-static model of the arm's
+    compliance and the skin's stick/slip predicts for the trials it recorded (their commanded
+    angles, distances and grips from /trial/events; tests/quasistatic.py: the model and the
+    testbed agree to 3.5 deg per trial, tests/test_testbed.py)."""
+    pytest.importorskip("pybullet")
+    import numpy as np
+    from quasistatic import predicted_angle_error
+
+    from stages.tactile.testbed import Testbed, TestbedConfig
+
+    tb = Testbed(TestbedConfig())
+    ref = []
+    for path in sorted((tiny.root / "data_raw" / "tactile" / "ch3").iterdir()):
+        _, msgs, _ = _decode(path)
+        specs = {m.trial_id: m for t, _, m in msgs if t == "/trial/events"}
+        ref += [predicted_angle_error(tb, e.commanded_angle, e.grip_force, e.distance)
+                for e in specs.values()]
+    ref = np.degrees(ref)
     m = tiny.lock()["stages"]["tactile.record@ch3"]["metrics"]
-    assert m["trials"] == 6
-    assert 0 < m["angle_error_deg_std"] < 30 and m["angle_error_deg_abs_max"] < 40
+    assert m["trials"] == 6 == len(ref)
+    assert m["angle_error_deg_abs_max"] == pytest.approx(np.abs(ref).max(), abs=3.5)
+    assert m["angle_error_deg_std"] == pytest.approx(ref.std(), abs=3.5)
+    assert m["angle_error_deg_mean"] == pytest.approx(ref.mean(), abs=3.5)
     assert 5.0 * 0.95 <= m["grip_force_n_min"] <= m["grip_force_n_max"] <= 10.0 * 1.05
 
 

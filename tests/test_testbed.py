@@ -7,10 +7,10 @@ import pytest
 
 pytest.importorskip("pybullet")
 
+from quasistatic import predicted_angle_error  # noqa: E402
+
 from stages.tactile.biotac import SensorInstance  # noqa: E402
 from stages.tactile.testbed import Testbed, TestbedConfig, TrialSpec, timeline  # noqa: E402
-
-SPREAD_DEG = 30.0  # what the recording stage reports is far inside this (see its metrics)
 
 
 @pytest.fixture(scope="module")
@@ -27,14 +27,18 @@ def bench():
     return tb, sensors, trials
 
 
-def test_measured_shear_follows_the_commanded_direction(bench):
-    _, _, trials = bench
-    errors = np.degrees([log.diagnostics["angle_error"] for _, log in trials.values()])
-    assert np.abs(errors).max() < SPREAD_DEG
-    # the arm's compliance makes the actual direction differ from the commanded one ...
-    assert errors.std() > 2.0
-    # ... by a posture-dependent, not random, amount: neighbouring angles err alike
-    assert np.corrcoef(errors, np.roll(errors, 1))[0, 1] > 0.5
+def test_direction_error_is_what_the_arms_compliance_and_the_skin_predict(bench):
+    """The measured shear's direction differs from the commanded one by what a quasi-static
+    model of the arm's compliance and the skin's stick/slip predicts (tests/quasistatic.py):
+    measured on 36 directions at 2, 4 and 6 cm/s, the two agreed to 3.5 deg at most (RMS
+    1.5-1.8 deg) while the errors themselves span about -12 to +16 deg."""
+    tb, _, trials = bench
+    sim = np.degrees([log.diagnostics["angle_error"] for _, log in trials.values()])
+    ref = np.degrees([predicted_angle_error(tb, spec.angle, spec.grip_force, spec.distance)
+                      for spec, _ in trials.values()])
+    assert sim.std() > 5.0 and ref.std() > 5.0   # the compliance does turn the shear
+    assert np.abs(sim - ref).max() < 5.0
+    assert np.sqrt(np.mean((sim - ref) ** 2)) < 2.5
 
 
 def test_compliance_comes_from_an_anisotropic_arm(bench):
