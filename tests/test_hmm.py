@@ -97,16 +97,43 @@ def test_scaled_recursions_equal_log_space_and_fall_back_on_underflow():
 
 @pytest.mark.parametrize("cov", ["full", "diag"])
 @pytest.mark.parametrize("zeros", [False, True])
-def test_window_scores_equal_hmmlearn_on_each_window(cov, zeros):
+@pytest.mark.parametrize("start", ["prior", "onset"])
+def test_window_scores_equal_hmmlearn_on_each_window(cov, zeros, start):
+    """hmmlearn scores each window as a sequence of its own from a given start distribution:
+    pi for "onset"; for "prior", pi A^s, the model's state distribution s steps in (computed
+    here by matrix powers, not by the code's recursion)."""
     rng = np.random.default_rng(8)
     h = random_model(cov, rng, zeros)
     x = rng.normal(0, 2, (3, 40, D))
-    got = h.window_scores(x, 10)
+    got = h.window_scores(x, 10, start)
     r = reference(h)
     for i in range(3):
         for t in (0, 4, 9, 10, 23, 39):
             s = max(0, t + 1 - 10)
+            r.startprob_ = (h.startprob @ np.linalg.matrix_power(h.transmat, s)
+                            if start == "prior" else h.startprob)
             assert got[i, t] == pytest.approx(r.score(x[i, s:t + 1]), rel=1e-9)
+
+
+def test_a_window_from_the_prior_is_the_marginal_likelihood_of_its_frames():
+    """Analytic: with identical emissions in every state the window's likelihood is the
+    emissions' product whatever the start; with a chain that moves 0 -> 1 -> 2 and stays, and
+    states that each explain one kind of frame, a window of state-2 frames late in the sequence
+    is likely from the prior (the chain is in state 2 by then) and impossible from the onset."""
+    h = GaussianHMM(3, "diag", standardize=False, cov_floor=0.0)
+    h.offset, h.scale = np.zeros(1), np.ones(1)
+    h.startprob = np.array([1.0, 0.0, 0.0])
+    h.transmat = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [0.0, 0.0, 1.0]])
+    h.means = np.array([[0.0], [10.0], [20.0]])
+    h.covars = np.ones((3, 1))
+    x = np.array([[[0.0], [10.0], [20.0], [20.0], [20.0], [20.0]]])
+    prior, onset = h.window_scores(x, 2, "prior")[0], h.window_scores(x, 2, "onset")[0]
+    one = -0.5 * math.log(2 * math.pi)           # log N(mu | mu, 1)
+    assert prior[5] == pytest.approx(2 * one)    # frames 4-5 from state 2, where the chain is
+    assert onset[5] == -np.inf or onset[5] < 2 * one - 100
+    np.testing.assert_allclose(h.state_priors(4), [[1, 0, 0], [0, 1, 0], [0, 0, 1], [0, 0, 1]])
+    with pytest.raises(ValueError, match="window start 'middle'"):
+        h.window_scores(x, 2, "middle")
 
 
 def test_standardisation_keeps_likelihoods_in_data_units():
@@ -162,16 +189,21 @@ def test_degenerate_data_trains_without_nan_and_nan_input_is_rejected():
 
 
 @pytest.mark.parametrize("cov", ["full", "diag"])
-def test_streaming_scorer_equals_batch_windows(cov):
+@pytest.mark.parametrize("start", ["prior", "onset"])
+def test_streaming_scorer_equals_batch_windows(cov, start):
     rng = np.random.default_rng(6)
     seqs = [rng.normal(size=(50, D)) for _ in range(6)]
     models = [GaussianHMM(3, cov, n_iter=5, seed=s).fit(seqs[s::2]) for s in range(2)]
     x = rng.normal(size=(1, 60, D))
-    batch = np.stack([m.window_scores(x, 25)[0] for m in models])
-    scorer = StreamingScorer(models, 25)
+    batch = np.stack([m.window_scores(x, 25, start)[0] for m in models])
+    scorer = StreamingScorer(models, 25, start)
     stream = np.stack([scorer.update(v) for v in x[0]], axis=1)
     np.testing.assert_allclose(stream, batch, rtol=1e-10, atol=1e-8)
-    assert batch[0, 40] == pytest.approx(models[0].score(x[0, 16:41]), rel=1e-10)
+    if start == "onset":
+        assert batch[0, 40] == pytest.approx(models[0].score(x[0, 16:41]), rel=1e-10)
+    scorer.reset()   # a new sequence: the prior starts over at pi
+    again = np.stack([scorer.update(v) for v in x[0]], axis=1)
+    np.testing.assert_allclose(again, stream, rtol=1e-12)
 
 
 def test_sectors_and_beta_rule():

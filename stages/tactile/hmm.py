@@ -295,16 +295,32 @@ class GaussianHMM:
         post = np.exp(alpha + beta - ll[:, None, None])[0]
         return float(ll[0] + z.shape[1] * self._log_jacobian()), post
 
-    def window_scores(self, sequences: np.ndarray, window: int) -> np.ndarray:
+    def state_priors(self, steps: int) -> np.ndarray:
+        """(steps, K): the state distribution at each step before any frame is seen, pi A^s:
+        where a sequence that starts with the model's start distribution is at step s."""
+        out = np.empty((steps, self.n_states))
+        p = np.asarray(self.startprob, dtype=np.float64)
+        for s in range(steps):
+            out[s] = p
+            p = p @ self.transmat
+        return out
+
+    def window_scores(self, sequences: np.ndarray, window: int, start: str = "prior"
+                      ) -> np.ndarray:
         """For (N, T, D) sequences: the log-likelihood at every step t of the preceding
         ``window`` frames (fewer at the start), (N, T); what a real-time classifier sees.
+
+        ``start`` is where a window that begins at step s starts in the model: "prior", the
+        state distribution the model has reached by then (pi A^s, :meth:`state_priors`), so the
+        score is the marginal likelihood of those frames as a part of a sequence that began at
+        step 0; "onset", the start distribution pi, as if the sequence began with the window.
 
         Every window still open advances together, one batched recursion step per frame (as
         StreamingScorer does), in max-shifted probability space: log(exp(alpha - m) A) + m."""
         x = np.asarray(sequences, dtype=np.float64)
         logb = self.log_emissions(self._transform(x))
-        a, log_pi = self.transmat, _log(self.startprob)
         n, t_max, k = logb.shape
+        a, log_start = self.transmat, _window_starts(self, start, t_max)
         alpha = np.empty((n, t_max, k))  # alpha[:, s]: the forward variable of the window from s
         out = np.empty((n, t_max))
         jac = self._log_jacobian()
@@ -316,7 +332,7 @@ class GaussianHMM:
                 top = np.where(np.isfinite(top), top, 0.0)
                 with np.errstate(divide="ignore"):
                     alpha[:, s:t] = np.log(np.exp(live - top) @ a) + top + logb[:, t, None]
-            alpha[:, t] = log_pi + logb[:, t]
+            alpha[:, t] = log_start[t] + logb[:, t]
             out[:, t] = logsumexp(alpha[:, s], axis=1) + (t + 1 - s) * jac
         return out
 
@@ -329,6 +345,18 @@ class GaussianHMM:
         for k, v in d.items():
             setattr(self, k, np.asarray(v, dtype=np.float64))
         return self
+
+
+WINDOW_STARTS = ("prior", "onset")
+
+
+def _window_starts(h: GaussianHMM, start: str, steps: int) -> np.ndarray:
+    """(steps, K) log start distribution of a window beginning at each step."""
+    if start == "prior":
+        return _log(h.state_priors(steps))
+    if start == "onset":
+        return np.broadcast_to(_log(h.startprob), (steps, h.n_states))
+    raise ValueError(f"window start {start!r}: expected one of {', '.join(WINDOW_STARTS)}")
 
 
 def _group(seqs: list[np.ndarray], transform) -> list[np.ndarray]:
@@ -351,11 +379,16 @@ class StreamingScorer:
     models at once, in a ring of slots, so a new sample costs one batched recursion step however
     long the window: the oldest recursion is the window of the last ``window`` samples (fewer at
     the start). The recursion runs in scaled probability space (a matrix product) rather than
-    as a log-sum-exp, which is exact and four times faster at this size.
+    as a log-sum-exp, which is exact and four times faster at this size. ``start`` as in
+    :meth:`GaussianHMM.window_scores`: "prior" counts the samples since :meth:`reset` (the
+    sequence's step 0, e.g. the perturbation's onset) and starts each window at pi A^s.
     """
 
-    def __init__(self, models: Sequence[GaussianHMM], window: int):
-        self.window = window
+    def __init__(self, models: Sequence[GaussianHMM], window: int, start: str = "prior"):
+        if start not in WINDOW_STARTS:
+            raise ValueError(f"window start {start!r}: expected one of "
+                             f"{', '.join(WINDOW_STARTS)}")
+        self.window, self.start = window, start
         self.m = len(models)
         self.k = models[0].n_states
         d = models[0].means.shape[1]
@@ -374,7 +407,7 @@ class StreamingScorer:
             logdet = np.log(cov).sum(axis=2)
         self.const = (-0.5 * (d * LOG_2PI + logdet)
                       - np.log(self.scale).sum(axis=1)[:, None])         # (M, K), Jacobian in
-        self.log_pi = np.stack([_log(h.startprob) for h in models])      # (M, K)
+        self.pi = np.stack([h.startprob for h in models])                # (M, K)
         self.trans = np.stack([h.transmat for h in models])              # (M, K, K)
         self.reset()
 
@@ -382,6 +415,7 @@ class StreamingScorer:
         self.alpha = np.full((self.m, self.window, self.k), -np.inf)  # (M, slots, K)
         self.n = 0      # windows in flight
         self.pos = 0    # the slot the next window starts in
+        self.prior = self.pi.copy()   # pi A^s, s = samples since the reset
 
     def update(self, x: np.ndarray) -> np.ndarray:
         """Add one sample (D,); return each model's log-likelihood of the current window."""
@@ -401,7 +435,9 @@ class StreamingScorer:
             mx = np.where(np.isfinite(mx), mx, 0.0)
             with np.errstate(divide="ignore"):
                 self.alpha = np.log(np.matmul(np.exp(a - mx), self.trans)) + mx + logb[:, None]
-        self.alpha[:, self.pos] = self.log_pi + logb
+        self.alpha[:, self.pos] = _log(self.prior if self.start == "prior" else self.pi) + logb
+        if self.start == "prior":
+            self.prior = np.matmul(self.prior[:, None, :], self.trans)[:, 0]
         self.pos = (self.pos + 1) % self.window
         self.n += 1
         oldest = (self.pos - self.n) % self.window

@@ -37,16 +37,17 @@ def train_models(x: np.ndarray, y: np.ndarray, n_sectors: int, n_states: int, co
 
 
 def window_logliks(models: list[GaussianHMM], x: np.ndarray, window: int,
-                   lengths: np.ndarray | None = None) -> np.ndarray:
-    """(n, M, T): each model's log-likelihood of the preceding ``window`` steps, every step.
-    With ``lengths``, sequence i holds only its first lengths[i] steps (NaN from there on)."""
+                   lengths: np.ndarray | None = None, start: str = "prior") -> np.ndarray:
+    """(n, M, T): each model's log-likelihood of the preceding ``window`` steps, every step
+    (``start``: GaussianHMM.window_scores). With ``lengths``, sequence i holds only its first
+    lengths[i] steps (NaN from there on)."""
     if lengths is None:
-        return np.stack([m.window_scores(x, window) for m in models], axis=1)
+        return np.stack([m.window_scores(x, window, start) for m in models], axis=1)
     lengths = np.asarray(lengths)
     out = np.full((len(x), len(models), x.shape[1]), np.nan)
     for n in np.unique(lengths):
         rows = np.nonzero(lengths == n)[0]
-        out[rows, :, :n] = window_logliks(models, x[rows, :n], window)
+        out[rows, :, :n] = window_logliks(models, x[rows, :n], window, start=start)
     return out
 
 

@@ -1,7 +1,8 @@
 """``tactile.hmm@ch2``: Chapter 2's sector HMMs under 5-fold (one session per fold) CV.
 
 Each fold trains 12 sector HMMs (Appendix A) on the other sessions' first 500 ms, then scores
-every test trial's preceding-250 ms window at every 10 ms step under all 12 models, from the
+every test trial's preceding-250 ms window at every 10 ms step under all 12 models (each window
+starting where the model is by then, ``tactile.hmm.window_start``), from the
 perturbation's start to the trial's end (the release: the 500 ms figures read the first 50
 steps; the beta rule may decide later, as the dissertation's 700 ms demonstration did). Outputs:
   error_over_time.parquet   step, time_s, error rate over all folds, first 500 ms (Figure 2.3)
@@ -33,7 +34,7 @@ def run_fold(job: dict) -> dict:
     h = job["hmm"]
     models = train_models(x[~test], y[~test], h["sectors"], h["n_states"], h["covariance"],
                           h["n_iter"], h["tol"], h["cov_floor"], job["seed"])
-    ll = window_logliks(models, job["trials"], h["window"], job["frames"])
+    ll = window_logliks(models, job["trials"], h["window"], job["frames"], h["window_start"])
     return {"ll": ll.astype(np.float64), "models": [m.state_dict() for m in models],
             "iterations": [len(m.history) for m in models]}
 
