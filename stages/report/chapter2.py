@@ -62,9 +62,16 @@ def chapter2(ctx, rep: Report, pub: dict, out: Path) -> None:
     compare(rep, t, "ch2", "test trials per sector and fold",
             float(np.mean(sec["trials_mean"])), float(p["test_trials_per_sector_and_fold"]),
             "mean over the sectors", digits=1)
+    eot = read_table(src / "error_over_time.parquet")
+    err_t, time_s = np.asarray(eot["error_rate"], float), np.asarray(eot["time_s"], float)
+    low = int(err_t.argmin())
+    compare(rep, t, "ch2", "lowest error rate within 500 ms", float(err_t[low]), None,
+            f"at {time_s[low]:.2f} s; 2.3: the error 'decreases as time elapses after the "
+            f"onset'; ours rises by {100 * (err_t[-1] - err_t[low]):.1f} points from there to "
+            f"{time_s[-1]:.2f} s (tactile.hmm.window_start = {m.get('window_start', 'prior')})",
+            pct=True)
     body.append(("table", t))
     traces = np.load(src / "traces.npy")
-    eot = read_table(src / "error_over_time.parquet")
     figures.sector_errors(rates, out / "figures" / "fig2_2b_sector_errors.png",
                           "Figure 2.2b: error rate per sector at 500 ms")
     figures.hmm_curves(np.asarray(eot["time_s"]), np.asarray(eot["error_rate"]), traces,

@@ -124,6 +124,7 @@ def hmm(ctx) -> None:
         "sector_error_rate_max": float(rate.max()),
         "sector_with_max_error": int(rate.argmax() + 1),
         "folds": int(len(folds)),
+        "window_start": h["window_start"],
         "em_iterations_max": int(max(max(r["iterations"]) for r in results)),
         "scored_s_median": float(np.median(frames) * step_s),
         "lead_max_median": float(np.median(lead_max)),
