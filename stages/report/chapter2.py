@@ -43,21 +43,22 @@ def chapter2(ctx, rep: Report, pub: dict, out: Path) -> None:
             float((rates <= bound).sum()), None, f"of {len(rates)}", digits=0)
     compare(rep, t, "ch2", "overall error rate at 500 ms", float(m["error_rate_500ms"]), None,
             "not reported as one number", pct=True)
+    pred = read_table(src / "predictions.parquet")
+    n_trials = len(pred["fold"])
     beta = {round(float(b["beta"])): b for b in m["beta"]}
     b_pub = beta.get(round(p["beta"]))
     lat = float(b_pub["latency_s_median"]) if b_pub and b_pub["decided_fraction"] > 0 else None
     compare(rep, t, "ch2", f"beta = {p['beta']:,.0f}: median decision latency (s)",
             lat if lat is not None else "not reached", p["beta_decision_s"],
-            (f"{fmt(b_pub['decided_fraction'], 1, True)} of the trials decide before they end"
-             if b_pub else "not in tactile.hmm.betas") + "; a beta belongs to its models "
-            "(the beta rule's curve below)", digits=3)
+            (f"{round(b_pub['decided_fraction'] * n_trials)} of the {n_trials} trials decide "
+             "before they end" if b_pub else "not in tactile.hmm.betas")
+            + "; a beta belongs to its models (the beta rule's curve below)", digits=3)
     lat, reading = bench(ctx, "hmm", ("streaming", "ours_update_ms_median"),
                           "one new 10 ms sample updates all 12 models' 250 ms window "
                           "log-likelihoods (streaming), median")
     compare(rep, t, "ch2", "HMM latency for 250 ms of data (s)", lat, p["hmm_latency_s"],
             reading, digits=5)
-    pred = read_table(src / "predictions.parquet")
-    compare(rep, t, "ch2", "trials", float(len(pred["fold"])), float(p["trials"]),
+    compare(rep, t, "ch2", "trials", float(n_trials), float(p["trials"]),
             "5 sessions x 36 directions x 2 speeds x 2 grips x replicates", digits=0)
     compare(rep, t, "ch2", "test trials per sector and fold",
             float(np.mean(sec["trials_mean"])), float(p["test_trials_per_sector_and_fold"]),
