@@ -122,14 +122,6 @@ class TactileCNN(nn.Module):
             return F.normalize(out, dim=1)   # (sin, cos) on the unit circle
         return torch.exp(out)                # (var_sin, var_cos) > 0
 
-    def raw(self, x: torch.Tensor) -> torch.Tensor:
-        """The linear layer's output before normalisation or exponential."""
-        x = x / self.scale
-        x = F.leaky_relu(self.conv1(x))
-        x = F.leaky_relu(self.bn2(self.conv2(x)))
-        x = F.leaky_relu(self.bn3(self.conv3(x)))
-        return self.fc(x.flatten(1))
-
 
 # -- losses ---------------------------------------------------------------------------------------
 
