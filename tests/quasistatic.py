@@ -38,11 +38,12 @@ def compliance_between_tips(tb) -> np.ndarray:
 
 
 def predicted_angle_error(tb, angle: float, grip_force: float, distance: float,
-                          steps: int = 4000) -> float:
+                          compliance: np.ndarray | None = None, steps: int = 4000) -> float:
     """The measured shear's direction minus the commanded one (rad, wrapped) at the end of a
-    perturbation of ``distance`` along ``angle``, from the quasi-static model above."""
+    perturbation of ``distance`` along ``angle``, from the quasi-static model above
+    (``compliance``: :func:`compliance_between_tips` of ``tb``, computed here when not given)."""
     skin = tb.cfg.skin
-    c = compliance_between_tips(tb)
+    c = compliance_between_tips(tb) if compliance is None else compliance
     k, n = skin.stiffness, grip_force
     u = np.array([math.cos(angle), math.sin(angle)])
     to_stretch = np.linalg.inv(np.eye(2) + 2.0 * k * c)   # e = (I + 2 k C)^-1 (s u - anchor)

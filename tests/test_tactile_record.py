@@ -143,16 +143,17 @@ def test_recording_reports_the_compliance_spread(tiny):
     testbed agree to 3.5 deg per trial, tests/test_testbed.py)."""
     pytest.importorskip("pybullet")
     import numpy as np
-    from quasistatic import predicted_angle_error
+    from quasistatic import compliance_between_tips, predicted_angle_error
 
     from stages.tactile.testbed import Testbed, TestbedConfig
 
     tb = Testbed(TestbedConfig())
+    c = compliance_between_tips(tb)
     ref = []
     for path in sorted((tiny.root / "data_raw" / "tactile" / "ch3").iterdir()):
         _, msgs, _ = _decode(path)
         specs = {m.trial_id: m for t, _, m in msgs if t == "/trial/events"}
-        ref += [predicted_angle_error(tb, e.commanded_angle, e.grip_force, e.distance)
+        ref += [predicted_angle_error(tb, e.commanded_angle, e.grip_force, e.distance, c)
                 for e in specs.values()]
     ref = np.degrees(ref)
     m = tiny.lock()["stages"]["tactile.record@ch3"]["metrics"]

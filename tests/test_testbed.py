@@ -7,7 +7,7 @@ import pytest
 
 pytest.importorskip("pybullet")
 
-from quasistatic import predicted_angle_error  # noqa: E402
+from quasistatic import compliance_between_tips, predicted_angle_error  # noqa: E402
 
 from stages.tactile.biotac import SensorInstance  # noqa: E402
 from stages.tactile.testbed import Testbed, TestbedConfig, TrialSpec, timeline  # noqa: E402
@@ -34,7 +34,8 @@ def test_direction_error_is_what_the_arms_compliance_and_the_skin_predict(bench)
     1.5-1.8 deg) while the errors themselves span about -12 to +16 deg."""
     tb, _, trials = bench
     sim = np.degrees([log.diagnostics["angle_error"] for _, log in trials.values()])
-    ref = np.degrees([predicted_angle_error(tb, spec.angle, spec.grip_force, spec.distance)
+    c = compliance_between_tips(tb)
+    ref = np.degrees([predicted_angle_error(tb, spec.angle, spec.grip_force, spec.distance, c)
                       for spec, _ in trials.values()])
     assert sim.std() > 5.0 and ref.std() > 5.0   # the compliance does turn the shear
     assert np.abs(sim - ref).max() < 5.0

@@ -69,13 +69,13 @@ def chapter2(ctx, rep: Report, pub: dict, out: Path) -> None:
     compare(rep, t, "ch2", "lowest error rate within 500 ms", float(err_t[low]), None,
             f"at {time_s[low]:.2f} s; 2.3: the error 'decreases as time elapses after the "
             f"onset'; ours rises by {100 * (err_t[-1] - err_t[low]):.1f} points from there to "
-            f"{time_s[-1]:.2f} s (tactile.hmm.window_start = {m.get('window_start', 'prior')})",
+            f"{time_s[-1]:.2f} s (tactile.hmm.window_start = {m['window_start']})",
             pct=True)
     body.append(("table", t))
     traces = np.load(src / "traces.npy")
     figures.sector_errors(rates, out / "figures" / "fig2_2b_sector_errors.png",
                           "Figure 2.2b: error rate per sector at 500 ms")
-    figures.hmm_curves(np.asarray(eot["time_s"]), np.asarray(eot["error_rate"]), traces,
+    figures.hmm_curves(time_s, err_t, traces,
                        out / "figures" / "fig2_hmm_curves.png")
     body.append(("figure", "fig2_2b_sector_errors.png", "Figure 2.2b: HMM error rate per "
                  "30-degree sector at 500 ms (5 folds)."))

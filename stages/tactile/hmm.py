@@ -350,13 +350,17 @@ class GaussianHMM:
 WINDOW_STARTS = ("prior", "onset")
 
 
+def _check_window_start(start: str) -> None:
+    if start not in WINDOW_STARTS:
+        raise ValueError(f"window start {start!r}: expected one of {', '.join(WINDOW_STARTS)}")
+
+
 def _window_starts(h: GaussianHMM, start: str, steps: int) -> np.ndarray:
     """(steps, K) log start distribution of a window beginning at each step."""
+    _check_window_start(start)
     if start == "prior":
         return _log(h.state_priors(steps))
-    if start == "onset":
-        return np.broadcast_to(_log(h.startprob), (steps, h.n_states))
-    raise ValueError(f"window start {start!r}: expected one of {', '.join(WINDOW_STARTS)}")
+    return np.broadcast_to(_log(h.startprob), (steps, h.n_states))
 
 
 def _group(seqs: list[np.ndarray], transform) -> list[np.ndarray]:
@@ -385,9 +389,7 @@ class StreamingScorer:
     """
 
     def __init__(self, models: Sequence[GaussianHMM], window: int, start: str = "prior"):
-        if start not in WINDOW_STARTS:
-            raise ValueError(f"window start {start!r}: expected one of "
-                             f"{', '.join(WINDOW_STARTS)}")
+        _check_window_start(start)
         self.window, self.start = window, start
         self.m = len(models)
         self.k = models[0].n_states
@@ -408,6 +410,7 @@ class StreamingScorer:
         self.const = (-0.5 * (d * LOG_2PI + logdet)
                       - np.log(self.scale).sum(axis=1)[:, None])         # (M, K), Jacobian in
         self.pi = np.stack([h.startprob for h in models])                # (M, K)
+        self.log_pi = _log(self.pi)
         self.trans = np.stack([h.transmat for h in models])              # (M, K, K)
         self.reset()
 
@@ -435,9 +438,11 @@ class StreamingScorer:
             mx = np.where(np.isfinite(mx), mx, 0.0)
             with np.errstate(divide="ignore"):
                 self.alpha = np.log(np.matmul(np.exp(a - mx), self.trans)) + mx + logb[:, None]
-        self.alpha[:, self.pos] = _log(self.prior if self.start == "prior" else self.pi) + logb
         if self.start == "prior":
+            self.alpha[:, self.pos] = _log(self.prior) + logb
             self.prior = np.matmul(self.prior[:, None, :], self.trans)[:, 0]
+        else:
+            self.alpha[:, self.pos] = self.log_pi + logb
         self.pos = (self.pos + 1) % self.window
         self.n += 1
         oldest = (self.pos - self.n) % self.window

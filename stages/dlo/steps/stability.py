@@ -95,13 +95,13 @@ def stability(ctx) -> None:
         gains = {"PD": {"kp": float(meta["zn_kp"]), "kd": float(meta["zn_kd"])},
                  "PID": {"kp": 0.6 * ku, "ki": 1.2 * ku / tu, "kd": 0.075 * ku * tu},
                  "as_run": {"kp": float(meta["kp"]), "kd": float(meta["kd"]),
-                            "derivative_tau_s": float(meta.get("derivative_tau_s", 0.0))}}
+                            "derivative_tau_s": float(meta.get("derivative_tau_s", 0.0)),
+                            "force_tau_s": float(meta.get("force_tau_s", 0.0))}}
         comps = {"PD": pd(gains["PD"]["kp"], gains["PD"]["kd"]),
                  "PID": pid(gains["PID"]["kp"], gains["PID"]["ki"], gains["PID"]["kd"]),
                  "as_run": with_force_filter(pd(gains["as_run"]["kp"], gains["as_run"]["kd"],
                                                 gains["as_run"]["derivative_tau_s"]),
-                                             float(meta.get("force_tau_s", 0.0)))}
-        gains["as_run"]["force_tau_s"] = float(meta.get("force_tau_s", 0.0))
+                                             gains["as_run"]["force_tau_s"])}
         configs, run_rows = [], []
         for path, run, js in logs:
             m = run["meta"]
