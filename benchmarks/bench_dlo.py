@@ -19,8 +19,8 @@ from common import write_result  # noqa: E402
 def main() -> None:
     import numpy as np
 
-    from stages.dlo.tasks import PostGeometry, post_testbed, run_post
-    from stages.dlo.testbed import DLO, RobotConfig, Scene
+    from stages.dlo.sim.tasks import PostGeometry, post_testbed, run_post
+    from stages.dlo.sim.testbed import DLO, RobotConfig, Scene
 
     dlos = {"rope": DLO("rope", 0.032, 0.7, 150.2e6, 0.5, 30, 0.016, 0.0, False),
             "fishing_line": DLO("fishing_line", 0.00033, 0.00008, 2.7e9, 0.25, 40, 0.0015,

@@ -98,8 +98,8 @@ def tf_gradients(net) -> dict[str, np.ndarray]:
 def main() -> None:
     import torch
 
-    from stages.tactile.force_data import random_weights, simulate, weighted_loss
     from stages.tactile.force_net import build_model, voxelise
+    from stages.tactile.sim.force_data import random_weights, simulate, weighted_loss
 
     torch.set_num_threads(1)
     data = simulate(SAMPLES, np.random.default_rng(0))

@@ -5,12 +5,12 @@ domain's stage declarations live in their own module, imported below, so editing
 code never changes another domain's code hash.
 """
 
-import stages.dlo.record  # noqa: F401
+import stages.dlo.sim.record  # noqa: F401
 import stages.dlo.steps.analysis  # noqa: F401
 import stages.dlo.steps.gain_trial  # noqa: F401
 import stages.dlo.steps.stability  # noqa: F401
 import stages.report.build  # noqa: F401
-import stages.tactile.record  # noqa: F401
+import stages.tactile.sim.record  # noqa: F401
 import stages.tactile.steps.baseline  # noqa: F401
 import stages.tactile.steps.cnn  # noqa: F401
 import stages.tactile.steps.evaluate  # noqa: F401

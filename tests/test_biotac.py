@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from stages.tactile.biotac import (
+from stages.tactile.sim.biotac import (
     LATERAL_MIRROR,
     BioTacModel,
     BioTacParams,
@@ -24,7 +24,7 @@ def change(angle, force, shift=(0.0, 0.0), offset=(0.0, 0.0)):
 
 
 def test_electrode_table_is_laterally_symmetric():
-    from stages.tactile.biotac import ELECTRODE_POS_MM
+    from stages.tactile.electrodes import ELECTRODE_POS_MM
 
     mirrored = ELECTRODE_POS_MM[LATERAL_MIRROR] * np.array([1, -1, 1])
     np.testing.assert_allclose(mirrored, ELECTRODE_POS_MM)
@@ -50,7 +50,8 @@ def test_small_shift_change_flips_sign_with_direction(angle, direction_deg):
 
 
 def test_leading_side_compresses_trailing_side_bulges():
-    from stages.tactile.biotac import ELECTRODE_POS_MM, contact_frame
+    from stages.tactile.electrodes import ELECTRODE_POS_MM
+    from stages.tactile.sim.biotac import contact_frame
 
     n, lat, dist = contact_frame(ANGLES[0])
     centre = 5.5 * n

@@ -198,7 +198,7 @@ def test_horn_wraps_tell_a_figure_eight_from_a_loop_round_both_horns():
 
 def _fd_displacement(q, tool, d, i, h=1e-6):
     """d . dp/dq_i by central differences of the reference (list-based) DH forward kinematics."""
-    from stages.sim.wam import dh_forward
+    from stages.robot.wam import dh_forward
 
     def point(qq):
         t = np.array(dh_forward(list(qq)))
@@ -214,7 +214,7 @@ def _fd_displacement(q, tool, d, i, h=1e-6):
 def test_joint_coupling_against_finite_differences_and_the_controller(seed):
     from stages.dlo.controllers import dls_joint_velocity
     from stages.dlo.stability import joint_coupling
-    from stages.sim.wam import kinematics
+    from stages.robot.wam import kinematics
 
     rng = np.random.default_rng(seed)
     q = rng.uniform(-1.0, 1.0, 7) + np.array([0, 0.8, 0, 1.8, 0, -1.0, 0])

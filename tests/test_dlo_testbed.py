@@ -7,8 +7,8 @@ import random
 import numpy as np
 import pytest
 
-from stages.dlo.tasks import PostGeometry, post_testbed, run_post
-from stages.dlo.testbed import DLO, RobotConfig, Scene
+from stages.dlo.sim.tasks import PostGeometry, post_testbed, run_post
+from stages.dlo.sim.testbed import DLO, RobotConfig, Scene
 from stages.dlo.tuning import ziegler_nichols
 from stages.logs import cdr
 from stages.logs.reader import LogError, decode_tension_control
@@ -22,11 +22,11 @@ GEO = PostGeometry(12.5, math.radians(8.0), 0.04, 0.295)
 
 
 def test_numpy_kinematics_match_pybullet():
-    """stages.sim.wam.kinematics (used by the control loop) against PyBullet's FK and
+    """stages.robot.wam.kinematics (used by the control loop) against PyBullet's FK and
     calculateJacobian on the same URDF, at random joint angles."""
     import pybullet as p
 
-    from stages.sim.wam import kinematics
+    from stages.robot.wam import kinematics
 
     tb = post_testbed(ROPE, GEO, RobotConfig(), Scene(), 0)
     try:
@@ -60,7 +60,7 @@ def test_post_scene_places_the_post_and_holds_the_hand_pitched(pitch):
     and pitch deg down, by our numpy kinematics; the commanded posture keeps it so through a
     second of FT control."""
     from stages.dlo.controllers import FTController
-    from stages.sim.wam import kinematics
+    from stages.robot.wam import kinematics
 
     base = (0.84, 0.05, 0.40)
     tb = post_testbed(ROPE, GEO, RobotConfig(), Scene(post_base=base, hand_pitch_deg=pitch), 0)

@@ -138,8 +138,8 @@ def test_retrained_variant_learns_the_simulated_sensor():
     """Not skipped without the checkpoint: the retrained variant needs nothing downloaded."""
     import torch
 
-    from stages.tactile.force_data import export_weights, random_weights, simulate, train
     from stages.tactile.force_net import build_model, estimate_forces
+    from stages.tactile.sim.force_data import export_weights, random_weights, simulate, train
 
     torch.manual_seed(0)
     data = simulate(1500, np.random.default_rng(0))
@@ -161,7 +161,7 @@ def test_retrained_variant_learns_the_simulated_sensor():
     np.testing.assert_array_equal(estimate_forces(again, held["tared"]),
                                   estimate_forces(model, held["tared"]))
     # the labels follow the network's convention: a pure press points out of the pad
-    from stages.tactile.biotac import contact_frame
+    from stages.tactile.sim.biotac import contact_frame
 
     i = np.argmin(np.linalg.norm(np.cross(data["force"], data["normal"]), axis=1))
     assert data["force"][i] @ data["normal"][i] > 0

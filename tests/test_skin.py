@@ -4,7 +4,7 @@ import math
 
 import pytest
 
-from stages.tactile.skin import SkinContact, SkinParams
+from stages.tactile.sim.skin import SkinContact, SkinParams
 
 NO_DAMP = SkinParams(stiffness=1500.0, damping=0.0, mu_static=1.0, mu_kinetic=0.8)
 

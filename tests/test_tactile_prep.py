@@ -12,7 +12,7 @@ from stages.logs.mcap_io import RawLogWriter
 from stages.logs.reader import LogError, decode_biotac, decode_generic, decode_wrench, scan_mcap
 from stages.tactile.prep import angle_bins, object_angle, shear_angle, stratified_folds
 from stages.tactile.prep import undersample as pick
-from stages.tactile.record import TOPICS
+from stages.tactile.sim.record import TOPICS
 from stages.tactile.trials import Ingest, Limits, read_session
 
 

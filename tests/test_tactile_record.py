@@ -94,7 +94,7 @@ def _decode(path):
 
 
 def test_sessions_hold_the_declared_topics_rates_and_trials(tiny):
-    from stages.tactile.record import TOPICS
+    from stages.tactile.sim.record import TOPICS
 
     folder = tiny.root / "data_raw" / "tactile" / "ch3"
     files = sorted(p.name for p in folder.iterdir())
@@ -145,7 +145,7 @@ def test_recording_reports_the_compliance_spread(tiny):
     import numpy as np
     from quasistatic import compliance_between_tips, predicted_angle_error
 
-    from stages.tactile.testbed import Testbed, TestbedConfig
+    from stages.tactile.sim.testbed import Testbed, TestbedConfig
 
     tb = Testbed(TestbedConfig())
     c = compliance_between_tips(tb)

@@ -9,8 +9,8 @@ pytest.importorskip("pybullet")
 
 from quasistatic import compliance_between_tips, predicted_angle_error  # noqa: E402
 
-from stages.tactile.biotac import SensorInstance  # noqa: E402
-from stages.tactile.testbed import Testbed, TestbedConfig, TrialSpec, timeline  # noqa: E402
+from stages.tactile.sim.biotac import SensorInstance  # noqa: E402
+from stages.tactile.sim.testbed import Testbed, TestbedConfig, TrialSpec, timeline  # noqa: E402
 
 
 @pytest.fixture(scope="module")

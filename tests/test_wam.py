@@ -4,7 +4,7 @@ import random
 
 import pytest
 
-from stages.sim.wam import JOINT_NAMES, LIMITS, dh_forward, wam_urdf
+from stages.robot.wam import JOINT_NAMES, LIMITS, dh_forward, wam_urdf
 
 pb = pytest.importorskip("pybullet")
 

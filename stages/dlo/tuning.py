@@ -2,7 +2,7 @@
 
 Pure (numpy only): ``ziegler_nichols`` takes any ``probe(k)`` that runs a P-only step to f* at
 gain k and returns the force-magnitude trace, so a lab can tune its own robot with it, and the
-testbed's probes (stages/dlo/tasks.py) are one such function.
+testbed's probes (stages/dlo/sim/tasks.py) are one such function.
 """
 
 from __future__ import annotations

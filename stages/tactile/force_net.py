@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from stages.tactile.biotac import ELECTRODE_NORMALS, ELECTRODE_POS_MM
+from stages.tactile.electrodes import ELECTRODE_NORMALS, ELECTRODE_POS_MM
 
 TABLE_MAGIC = 0xDB4775248B80FB57
 DTYPES = {1: np.float32, 2: np.float64, 3: np.int32, 4: np.uint8, 5: np.int16, 6: np.int8,
@@ -261,7 +261,7 @@ def in_plane_angle(force_bt: np.ndarray, contact_angle: float) -> np.ndarray:
 
     With the finger axis at ``contact_angle`` to the face, the plane is spanned by the distal
     direction (cos a, 0, sin a) and the lateral axis (0, 1, 0) of the sensor frame, and the
-    contact normal is (sin a, 0, -cos a) (stages/tactile/biotac.py). This is the direction of
+    contact normal is (sin a, 0, -cos a) (stages/tactile/sim/biotac.py). This is the direction of
     the force itself; the network's force is the one the fingertip applies to the object, so
     it points along the gripper's motion and the label (the object against a fixed gripper) is
     this angle plus 180 degrees."""

@@ -139,7 +139,7 @@ def analysis(ctx) -> None:
     from stages.dlo.analysis import horn_wraps, is_figure_eight, near_limits, offset_angle_deg
     from stages.dlo.logs import read_joint_states, read_run
     from stages.logs.reader import LogError
-    from stages.sim.wam import LIMITS
+    from stages.robot.wam import LIMITS
 
     a = ctx.params.table("dlo.analysis")
     folder = ctx.input("dlo.record@post", "dlo/post")

@@ -21,9 +21,9 @@ def gain_trial(ctx) -> None:
 
     import numpy as np
 
-    from stages.dlo.cleat_task import CLEAT_PHASES, demonstration, run_cleat
-    from stages.dlo.record import derivative_tau, dlo_from, robot_config
-    from stages.dlo.testbed import Scene
+    from stages.dlo.sim.cleat_task import CLEAT_PHASES, demonstration, run_cleat
+    from stages.dlo.sim.record import derivative_tau, dlo_from, robot_config
+    from stages.dlo.sim.testbed import Scene
 
     g = ctx.params.table("dlo.gain_trial")
     cleat = dict(ctx.params.table("dlo.cleat"), kp=g["kp"], kd=g["kd"], gamma_1=g["gamma_1"])

@@ -52,7 +52,7 @@ def stability(ctx) -> None:
         with_force_filter,
     )
     from stages.logs.reader import LogError
-    from stages.sim.wam import kinematics
+    from stages.robot.wam import kinematics
 
     s = ctx.params.table("dlo.stability")
     tool = (0.0, 0.0, ctx.params["dlo.robot.sensor_length"] + ctx.params["dlo.robot.hand_length"])

@@ -1,6 +1,6 @@
 """``tactile.force_retrain``: the ICRA 2019 architecture trained on our simulated sensor.
 
-The benchmark's "retrained" variant (stages/tactile/force_data.py): a force-estimation dataset
+The benchmark's "retrained" variant (stages/tactile/sim/force_data.py): a force-estimation dataset
 from the BioTac model (presses and shears over the whole pad), the original's weighted loss,
 Adam. It lets the benchmark run without the pretrained download and separates what the
 architecture can do from what the original training data taught it. Outputs
@@ -22,8 +22,8 @@ def force_retrain(ctx) -> None:
 
     from pipeline import MFMError
     from stages.tactile.cnn import check_precision
-    from stages.tactile.force_data import export_weights, random_weights, simulate, train
     from stages.tactile.force_net import build_model, estimate_forces
+    from stages.tactile.sim.force_data import export_weights, random_weights, simulate, train
     from stages.tactile.steps.io import write_table
 
     p = ctx.params.table("tactile.force_retrain")

@@ -1,6 +1,6 @@
 """The boat cleat task on the DLO testbed (4.5.2): the demonstration, the four phases with FVT
 stage 1 and the regrip, and the horns' geometry; each run returns a
-:class:`~stages.dlo.tasks.RunLog`."""
+:class:`~stages.dlo.sim.tasks.RunLog`."""
 
 from __future__ import annotations
 
@@ -14,8 +14,8 @@ from stages.dlo.controllers import (
     FVTController,
     velocity_profile,
 )
-from stages.dlo.tasks import NAN3, RunLog
-from stages.dlo.testbed import DLO, DLOTestbed, RobotConfig, Scene
+from stages.dlo.sim.tasks import NAN3, RunLog
+from stages.dlo.sim.testbed import DLO, DLOTestbed, RobotConfig, Scene
 
 CLEAT_PHASES = ["phase1", "phase2", "phase3", "phase4"]
 

@@ -7,7 +7,7 @@ with two BioTac-sized fingertips; the arm perturbs the gripper in the contact pl
 
 Physics the solver is trusted with: rigid-body dynamics of the arm, the slider, soft normal
 contact of the fingertips (contact stiffness ~ the BioTac's skin and fluid). Physics done here
-instead: the skin's tangential spring and stick/slip (stages/tactile/skin.py; the solver's
+instead: the skin's tangential spring and stick/slip (stages/tactile/sim/skin.py; the solver's
 friction direction is biased, pybullet.md), and the arm's joint servo: a joint-space impedance
 with the gains of the WAM's position controller, so the gripper's Cartesian compliance is the
 arm's own, K_x = (J K_q^-1 J^T)^-1, anisotropic and posture dependent. That compliance is why the
@@ -28,10 +28,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from stages.sim.wam import LIMITS as WAM_LIMITS
-from stages.sim.wam import wam_urdf
-from stages.tactile.biotac import BioTacModel, SensorInstance
-from stages.tactile.skin import SkinContact, SkinParams
+from stages.robot.wam import LIMITS as WAM_LIMITS
+from stages.robot.wam import wam_urdf
+from stages.tactile.sim.biotac import BioTacModel, SensorInstance
+from stages.tactile.sim.skin import SkinContact, SkinParams
 
 INCH = 0.0254
 

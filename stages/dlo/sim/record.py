@@ -38,7 +38,7 @@ SENSOR_FRAME = "wrist_ft"
 
 
 def robot_config(table: dict):
-    from stages.dlo.testbed import RobotConfig
+    from stages.dlo.sim.testbed import RobotConfig
 
     t = dict(table)
     t["joint_kp"] = tuple(t["joint_kp"])
@@ -47,7 +47,7 @@ def robot_config(table: dict):
 
 
 def dlo_from(params, name: str):
-    from stages.dlo.testbed import DLO
+    from stages.dlo.sim.testbed import DLO
 
     return DLO.from_params(name, params.table(f"dlo.{name}"))
 
@@ -60,7 +60,7 @@ def _start_ns(start_iso: str, index: int) -> int:
 def encode_run(log, t0_ns: int) -> list[tuple[str, int, bytes]]:
     """The run's messages in time order: (topic, log time, CDR payload)."""
     from stages.logs import cdr
-    from stages.sim.wam import JOINT_NAMES
+    from stages.robot.wam import JOINT_NAMES
 
     out = []
     names = list(JOINT_NAMES)
@@ -91,8 +91,8 @@ def post_runs(job: dict) -> list[dict]:
     and has no ultimate gain of its own; linearised about u_f = 0 (x_hat* normal to f_hat) it
     moves along f_hat at x* u_f, i.e. it is the FT loop with gain x* k_P. Its ZN gains are
     therefore the FT loop's divided by x*."""
-    from stages.dlo.tasks import PostGeometry, run_post
-    from stages.dlo.testbed import DLO
+    from stages.dlo.sim.tasks import PostGeometry, run_post
+    from stages.dlo.sim.testbed import DLO
 
     dlo = DLO(**job["dlo"])
     robot = robot_config(job["robot"])
@@ -131,7 +131,7 @@ def derivative_tau(kp: float, kd: float, n: float) -> float:
 def post_scene(post: dict):
     """The post task's scene from ``[dlo.post]``: where the post's root is and how the hand is
     held (docs/dlo.md, "Placement")."""
-    from stages.dlo.testbed import Scene
+    from stages.dlo.sim.testbed import Scene
 
     return Scene(kind="post", post_base=tuple(float(x) for x in post["base"]),
                  hand_pitch_deg=float(post["hand_pitch_deg"]))
@@ -139,7 +139,7 @@ def post_scene(post: dict):
 
 def tuned_gains(dlo, robot, post: dict, tune: dict, seed: int) -> tuple[dict, float]:
     """Ziegler-Nichols on the FT loop at the start of the post task (P-only probes)."""
-    from stages.dlo.tasks import PostGeometry, post_probe
+    from stages.dlo.sim.tasks import PostGeometry, post_probe
     from stages.dlo.tuning import ziegler_nichols
 
     geo = PostGeometry(post["f_star"], math.radians(post["omega_deg"]), post["speed"],
@@ -158,8 +158,8 @@ def tuned_gains(dlo, robot, post: dict, tune: dict, seed: int) -> tuple[dict, fl
 
 def cleat_run(job: dict) -> dict:
     """The figure-eight around the cleat (a worker): the demonstration, then the run."""
-    from stages.dlo.cleat_task import demonstration, run_cleat
-    from stages.dlo.testbed import DLO, Scene
+    from stages.dlo.sim.cleat_task import demonstration, run_cleat
+    from stages.dlo.sim.testbed import DLO, Scene
 
     dlo = DLO(**job["dlo"])
     robot = robot_config(job["robot"])

@@ -1,9 +1,9 @@
 """The post task on the DLO testbed (4.5.1): wrapping around the post, and the P-only probes
 that Ziegler-Nichols tuning (stages/dlo/tuning.py) bisects on. The cleat task (4.5.2) is in
-stages/dlo/cleat_task.py.
+stages/dlo/sim/cleat_task.py.
 
 Each run returns a :class:`RunLog` (one row per 2 ms control step, everything the controller
-saw and did); stages/dlo/record.py turns it into an MCAP file.
+saw and did); stages/dlo/sim/record.py turns it into an MCAP file.
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ from stages.dlo.controllers import (
     ft_cone_reference,
     fvt_circle_velocity,
 )
-from stages.dlo.testbed import DLO, POST_TASK, DLOTestbed, RobotConfig, Scene
+from stages.dlo.sim.testbed import DLO, POST_TASK, DLOTestbed, RobotConfig, Scene
 
 NAN3 = (math.nan, math.nan, math.nan)
 SHAPE_EVERY_S = 0.5

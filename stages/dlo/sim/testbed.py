@@ -40,8 +40,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from stages.dlo.controllers import dls_joint_velocity
-from stages.sim.wam import LIMITS as WAM_LIMITS
-from stages.sim.wam import kinematics, wam_urdf
+from stages.robot.wam import LIMITS as WAM_LIMITS
+from stages.robot.wam import kinematics, wam_urdf
 
 G = 9.81
 

@@ -37,8 +37,8 @@ _TESTBEDS: dict = {}
 
 def _testbed(cfg_fields: dict):
     """One testbed per worker process and configuration (built once, restored per trial)."""
-    from stages.tactile.skin import SkinParams
-    from stages.tactile.testbed import Testbed, TestbedConfig
+    from stages.tactile.sim.skin import SkinParams
+    from stages.tactile.sim.testbed import Testbed, TestbedConfig
 
     key = repr(sorted(cfg_fields.items()))
     if key not in _TESTBEDS:
@@ -51,7 +51,7 @@ def _testbed(cfg_fields: dict):
 def record_trial(job: dict) -> dict:
     """Simulate one trial and encode its messages (runs in a worker process)."""
     from stages.logs import cdr
-    from stages.sim.wam import JOINT_NAMES
+    from stages.robot.wam import JOINT_NAMES
 
     tb = _testbed(job["cfg"])
     spec = job["spec"]
@@ -101,10 +101,10 @@ def record(ctx) -> None:
     import pybullet  # noqa: F401 - fail early, before any work, if it is missing
 
     from stages.logs.mcap_io import RawLogWriter
-    from stages.tactile.biotac import SensorInstance
-    from stages.tactile.protocol import Protocol
-    from stages.tactile.skin import SkinParams
-    from stages.tactile.testbed import TestbedConfig, trial_duration
+    from stages.tactile.sim.biotac import SensorInstance
+    from stages.tactile.sim.protocol import Protocol
+    from stages.tactile.sim.skin import SkinParams
+    from stages.tactile.sim.testbed import TestbedConfig, trial_duration
 
     P = ctx.item
     rec = ctx.params.table("tactile.record")
@@ -194,7 +194,7 @@ def record(ctx) -> None:
 
 
 def _stiffness_eigs(cfg) -> list[float]:
-    from stages.tactile.testbed import Testbed
+    from stages.tactile.sim.testbed import Testbed
 
     tb = Testbed(cfg)
     return [round(float(v), 1) for v in np.linalg.eigvalsh(tb.cartesian_stiffness)]

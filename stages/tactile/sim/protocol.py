@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from stages.tactile.testbed import TrialSpec
+from stages.tactile.sim.testbed import TrialSpec
 
 
 @dataclass

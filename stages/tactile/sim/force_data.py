@@ -21,7 +21,7 @@ import math
 
 import numpy as np
 
-from stages.tactile.biotac import (
+from stages.tactile.sim.biotac import (
     BioTacParams,
     SensorInstance,
     contact_frame,

@@ -1,1 +1,0 @@
-"""Simulator pieces shared by both testbeds (the generated WAM)."""
