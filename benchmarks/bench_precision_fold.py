@@ -29,7 +29,7 @@ sys.path.insert(0, str(REPO))
 def train(job: dict) -> dict:
     import numpy as np
 
-    from stages.tactile.cnn import angle_error_deg, error_rate_at, to_angle
+    from stages.tactile.evaluation import angle_error_deg, error_rate_at, to_angle
     from stages.tactile.steps.cnn import train_fold
 
     t = time.perf_counter()

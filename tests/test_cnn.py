@@ -10,13 +10,15 @@ torch = pytest.importorskip("torch")
 from stages.tactile.cnn import (  # noqa: E402
     TactileCNN,
     TrainConfig,
+    predict,
+    train_direction,
+    train_mve,
+)
+from stages.tactile.evaluation import (  # noqa: E402
     angle_error_deg,
     direction_targets,
     error_rate_at,
-    predict,
     to_angle,
-    train_direction,
-    train_mve,
     uncertainty_at_error_rate,
     uncertainty_deg,
 )
@@ -71,7 +73,7 @@ def test_cnn_learns_a_known_direction_field():
 
 def test_uncertainty_of_hand_made_bounds():
     # theta = 0: sin 0, cos 1; z*sigma_sin = 0.5 and sigma_cos = 0 -> atan2(0.5, 1) = 26.565 deg
-    from stages.tactile.cnn import z_value
+    from stages.tactile.evaluation import z_value
 
     z = z_value(0.9)
     assert z == pytest.approx(1.6448536, rel=1e-6)
@@ -110,7 +112,8 @@ def test_mve_recovers_a_known_variance_pattern():
     train_direction(mean_net, x, y, x[:200], y[:200], cfg, g)
     var_net = TactileCNN(head="variance")
     var_net.scale.copy_(mean_net.scale)
-    train_mve(mean_net, var_net, x, y, cfg, variance_epochs=5, joint_epochs=1, generator=g)
+    train_mve(mean_net, var_net, x, y, cfg, variance_epochs=5, joint_epochs=1, generator=g,
+              joint_lr_factor=0.1, joint_beta=0.5)
     var = predict(var_net, x).numpy().mean(axis=1)
     hi, lo = np.median(var[noisy]), np.median(var[~noisy])
     assert 0.3**2 / 2.5 < hi < 0.3**2 * 2.5

@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from stages.tactile.cnn import direction_targets, to_angle
+from stages.tactile.evaluation import direction_targets, to_angle
 from stages.tactile.steps.linear import fit_direction
 
 

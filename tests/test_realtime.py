@@ -115,7 +115,7 @@ def test_two_networks_in_lockstep_equal_each_torch_model():
 
 
 def test_scalar_uncertainty_equals_eq_3_4_vectorised():
-    from stages.tactile.cnn import uncertainty_deg, z_value
+    from stages.tactile.evaluation import uncertainty_deg, z_value
     from stages.tactile.realtime import uncertainty_one
 
     rng = np.random.default_rng(5)

@@ -89,8 +89,12 @@ def chapter3(ctx, rep: Report, pub: dict, out: Path) -> None:
     p = pub["ch3"]
     t = Table("ch3_summary", p["source"], ["quantity", "ours", "published", "difference",
                                            "reading"])
-    compare(rep, t, "ch3", "error rate at 7.5 deg", float(m["error_rate_at_7_5_deg"]),
-            p["error_rate_at_7_5_deg"], "15-degree angular resolution", pct=True)
+    # the published point is 7.5 deg (tactile.evaluate.error_rate_point_deg names the run's)
+    at = m.get("error_rate_at_7_5_deg")
+    compare(rep, t, "ch3", "error rate at 7.5 deg", float("nan") if at is None else float(at),
+            p["error_rate_at_7_5_deg"], "15-degree angular resolution" if at is not None else
+            "not computed: this run's tactile.evaluate.error_rate_point_deg is not 7.5",
+            pct=True)
     compare(rep, t, "ch3", "error rate at 10 deg", float(m["table_3_1_average"]["u10"]),
             p["error_rate_at_10_deg"], "20-degree angular resolution", pct=True)
     compare(rep, t, "ch3", "uncertainty at 20% error rate (deg)",

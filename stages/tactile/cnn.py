@@ -1,18 +1,17 @@
 """The Chapter 3 networks: a CNN that regresses the direction (sin, cos) of a perturbation from
 one tactile image, and an MVE network that estimates the variance of that estimate.
 
-Read top to bottom: the network (3.3.3), the losses (eqs. 3.2 and 3.3), the training loop, the
-three MVE phases (3.3.4), the uncertainty of eq. 3.4, and the angular metrics. Plain torch, no
-framework; everything a real robot needs to load the weights and run them is here.
+Read top to bottom: the network (3.3.3), the losses (eqs. 3.2 and 3.3), the training loop and
+the three MVE phases (3.3.4). Plain torch, no framework; everything a real robot needs to load
+the weights and run them is here. The uncertainty of eq. 3.4 and the angular metrics are numpy
+(stages/tactile/evaluation.py).
 """
 
 from __future__ import annotations
 
 import contextlib
-import math
 from dataclasses import dataclass
 
-import numpy as np
 import torch
 from torch import nn
 from torch.nn import functional as F
@@ -214,13 +213,15 @@ class FrozenOutputs:
 
 def train_mve(mean_net: TactileCNN, var_net: TactileCNN, x: torch.Tensor, y: torch.Tensor,
               cfg: TrainConfig, variance_epochs: int, joint_epochs: int,
-              generator: torch.Generator, joint_lr_factor: float = 0.1,
-              joint_beta: float = 0.5) -> list[float]:
+              generator: torch.Generator, *, joint_lr_factor: float,
+              joint_beta: float) -> list[float]:
     """Phases 2 and 3 of Nix and Weigend, after the mean network's own training (phase 1):
-    the variance network alone with the mean frozen, on eq. 3.3; then both jointly, at a tenth
-    of the learning rate and with the beta-NLL weighting (plain joint NLL lets the 1/var factor
-    of the most certain samples pull the mean network off, which then inflates every variance).
-    The variance output's bias starts at log(MSE) of the trained mean (Sluijterman et al.)."""
+    the variance network alone with the mean frozen, on eq. 3.3; then both jointly, at
+    ``joint_lr_factor`` times the learning rate and with eq. 3.3 weighted by var**joint_beta
+    (the beta-NLL; 0 is eq. 3.3 as printed, under which the 1/var factor of the most certain
+    samples pulled the mean network off and every variance grew: params.toml uses 0.5 and a
+    tenth of the learning rate). The variance output's bias starts at log(MSE) of the trained
+    mean (Sluijterman et al.)."""
     frozen = FrozenOutputs(mean_net, x)  # phase 2's mean: computed once, not every epoch
     with torch.no_grad():
         resid = ((predict(mean_net, x) - y) ** 2).mean(dim=0)
@@ -245,83 +246,3 @@ def train_mve(mean_net: TactileCNN, var_net: TactileCNN, x: torch.Tensor, y: tor
                 opt.step()
                 losses.append(loss.item())
     return losses
-
-
-# -- uncertainty (eq. 3.4) and angular metrics ----------------------------------------------------
-
-
-def z_value(confidence: float) -> float:
-    """z_{1 - alpha/2} for a two-sided interval at ``confidence`` = 1 - alpha."""
-    from statistics import NormalDist
-
-    return NormalDist().inv_cdf(0.5 + confidence / 2.0)
-
-
-def uncertainty_deg(sin: np.ndarray, cos: np.ndarray, var_sin: np.ndarray, var_cos: np.ndarray,
-                    confidence: float) -> np.ndarray:
-    """Eq. 3.4: bounds sin +- z sigma_sin and cos +- z sigma_cos; the four angles of the bound
-    combinations; the largest offset from the point estimate, in degrees."""
-    z = z_value(confidence)
-    theta = np.arctan2(sin, cos)
-    ds, dc = z * np.sqrt(var_sin), z * np.sqrt(var_cos)
-    worst = np.zeros_like(theta)
-    for s in (sin - ds, sin + ds):
-        for c in (cos - dc, cos + dc):
-            worst = np.maximum(worst, np.abs(angle_error_deg(np.arctan2(s, c), theta)))
-    return worst
-
-
-def angle_error_deg(estimate: np.ndarray, truth: np.ndarray) -> np.ndarray:
-    """Signed angular error with wrap-around, degrees in [-180, 180)."""
-    d = np.asarray(estimate) - np.asarray(truth)
-    return np.degrees(np.arctan2(np.sin(d), np.cos(d)))
-
-
-def error_rate_at(abs_err_deg: np.ndarray, uncertainty_deg: float | np.ndarray) -> np.ndarray:
-    """Fraction of estimates whose absolute error exceeds the uncertainty u: P(|err| > u)."""
-    u = np.atleast_1d(uncertainty_deg)
-    return (np.asarray(abs_err_deg)[None, :] > u[:, None]).mean(axis=1)
-
-
-def uncertainty_at_error_rate(abs_err_deg: np.ndarray, rate: float) -> float:
-    """The smallest u with error_rate_at(u) <= rate: at most rate * n errors exceed it."""
-    e = np.sort(np.asarray(abs_err_deg))
-    k = int(np.floor(rate * len(e) + 1e-9))  # how many may exceed u
-    return float(e[len(e) - k - 1]) if k < len(e) else 0.0
-
-
-def error_rate_curves(abs_err_deg: np.ndarray, folds: np.ndarray, us: np.ndarray) -> dict:
-    """Figure 3.5b's table: error_rate_at(u) for each fold and for all folds (fold -1)."""
-    out: dict[str, list] = {"fold": [], "u_deg": [], "error_rate": []}
-    for f in [*sorted(set(np.asarray(folds).tolist())), -1]:
-        m = folds == f if f >= 0 else np.ones(len(abs_err_deg), bool)
-        out["fold"] += [f] * len(us)
-        out["u_deg"] += np.asarray(us).tolist()
-        out["error_rate"] += error_rate_at(abs_err_deg[m], us).tolist()
-    return out
-
-
-def error_by_direction(abs_err_deg: np.ndarray, label_angle: np.ndarray, folds: np.ndarray,
-                       bin_deg: float = 10.0) -> dict:
-    """Figure 3.5a's table: mean |error| per stimulus-direction bin, per fold and all (-1)."""
-    n_bins = int(round(360.0 / bin_deg))
-    bins = (np.degrees(label_angle) // bin_deg).astype(int) % n_bins
-    out: dict[str, list] = {"fold": [], "direction_deg": [], "mean_abs_error_deg": []}
-    for f in [*sorted(set(np.asarray(folds).tolist())), -1]:
-        m = folds == f if f >= 0 else np.ones(len(abs_err_deg), bool)
-        for b in range(n_bins):
-            mb = m & (bins == b)
-            out["fold"].append(f)
-            out["direction_deg"].append(b * bin_deg + bin_deg / 2)
-            out["mean_abs_error_deg"].append(float(abs_err_deg[mb].mean()) if mb.any()
-                                             else float("nan"))
-    return out
-
-
-def direction_targets(angle: np.ndarray) -> np.ndarray:
-    """(sin, cos) labels of angles (rad), float32 (n, 2)."""
-    return np.stack([np.sin(angle), np.cos(angle)], axis=1).astype(np.float32)
-
-
-def to_angle(sin_cos: np.ndarray) -> np.ndarray:
-    return np.mod(np.arctan2(sin_cos[:, 0], sin_cos[:, 1]), 2 * math.pi)

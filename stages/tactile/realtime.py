@@ -42,7 +42,7 @@ class DirectionEstimator:
     def __init__(self, mean_net, var_net=None, *, baseline_frames: int = 250,
                  gate_window: int = 10, gate_threshold: float = 400.0, confidence: float = 0.9,
                  target_deg: float = 0.0, tolerance_deg: float = 15.0):
-        from stages.tactile.cnn import z_value  # imports torch: only once an estimator is made
+        from stages.tactile.evaluation import z_value
 
         self.nets = FastNets([mean_net] if var_net is None else [mean_net, var_net])
         self.has_var = var_net is not None
@@ -193,7 +193,7 @@ def _patch_index(c: int, hp: int, ho: int) -> np.ndarray:
 
 
 def uncertainty_one(sin: float, cos: float, var_sin: float, var_cos: float, z: float) -> float:
-    """Eq. 3.4 for one estimate in plain floats (stages.tactile.cnn.uncertainty_deg is the
+    """Eq. 3.4 for one estimate in plain floats (stages.tactile.evaluation.uncertainty_deg is the
     vectorised form; at one frame its array overhead costs 50 us): the largest offset, degrees,
     of the four bound combinations' angles from the point estimate."""
     theta = math.atan2(sin, cos)

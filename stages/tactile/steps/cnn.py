@@ -33,7 +33,7 @@ def load_images(folder, channels: str, sensor: int):
     """(x (N, C, 20, 20) float32, y (N, 2), index rows) from tactile.images' outputs."""
     import numpy as np
 
-    from stages.tactile.cnn import direction_targets
+    from stages.tactile.evaluation import direction_targets
 
     picks, rows = image_rows(folder, channels, sensor)
     imgs = np.load(folder / "images.npy", mmap_mode="r")

@@ -30,18 +30,11 @@ from pipeline import MFMError, stage
                 "linear_by_direction.parquet", "linear_table_3_1.parquet",
                 "table_3_2_primary.parquet"])
 def evaluate(ctx) -> None:
-    """Cross-validated error rates, angular resolution, uncertainty and coverage."""
+    """Cross-validated error rates, angular resolution, uncertainty and coverage: reads the
+    predictions, calls the maths of stages/tactile/evaluation.py, writes the tables."""
     import numpy as np
 
-    from stages.tactile.cnn import (
-        angle_error_deg,
-        error_by_direction,
-        error_rate_at,
-        error_rate_curves,
-        to_angle,
-        uncertainty_at_error_rate,
-        uncertainty_deg,
-    )
+    from stages.tactile import evaluation as ev
     from stages.tactile.steps.io import read_table, write_table
 
     P = ctx.item
@@ -54,62 +47,34 @@ def evaluate(ctx) -> None:
         raise MFMError(f"tactile.evaluate@{P}: tactile.linear@{P} predicted other frames "
                        f"than tactile.cnn@{P} ({len(lin['row'])} against {len(cnn['row'])}); "
                        f"both must come from the same selection and image settings")
-    folds = sorted(set(cnn["fold"].tolist()))
-    us = np.arange(0.0, 30.0 + 1e-9, float(e["curve_step_deg"]))
-    table_u = [float(u) for u in e["table_uncertainties_deg"]]
-
-    def angular(pred: dict, prefix: str) -> tuple[np.ndarray, dict]:
-        """|error| per frame; writes the error-rate curve, by-direction table, Table 3.1."""
-        est = to_angle(np.stack([pred["sin"], pred["cos"]], axis=1))
-        err = np.abs(angle_error_deg(est, pred["label_angle"]))
-        write_table(ctx.out / f"{prefix}error_rate_curve.parquet",
-                    error_rate_curves(err, pred["fold"], us))
-        write_table(ctx.out / f"{prefix}by_direction.parquet",
-                    error_by_direction(err, pred["label_angle"], pred["fold"]))
-        t31 = {"fold": [], **{f"u{u:g}": [] for u in table_u}}
-        per_fold = []
-        for f in folds:
-            r = error_rate_at(err[pred["fold"] == f], np.array(table_u))
-            per_fold.append(r)
-            t31["fold"].append(f + 1)
-            for u, v in zip(table_u, r, strict=True):
-                t31[f"u{u:g}"].append(float(v))
-        t31["fold"].append(-1)
-        for k, u in enumerate(table_u):
-            t31[f"u{u:g}"].append(float(np.mean([p[k] for p in per_fold])))
-        write_table(ctx.out / f"{prefix}table_3_1.parquet", t31)
-        return err, t31
-
-    err, t31 = angular(cnn, "")
-    lin_err, lin_t31 = angular(lin, "linear_")
-    # Table 3.2: the MVE's variance around its own jointly trained mean (phase 3), and around
-    # the primary CNN's estimate (3.3.4: "the estimated variance of the point estimate from
-    # the primary NN"), both shown
-    confs = [float(c) for c in e["confidences"]]
-
-    def table_3_2(sin, cos, var_sin, var_cos, abs_err, fold) -> dict:
-        t32 = {"fold": [], **{f"c{int(round(c * 100))}": [] for c in confs},
-               **{f"coverage{int(round(c * 100))}": [] for c in confs}}
-        unc = {c: uncertainty_deg(sin, cos, var_sin, var_cos, c) for c in confs}
-        for f in [*folds, -1]:
-            t32["fold"].append(f + 1 if f >= 0 else -1)
-            for c in confs:
-                groups = [fold == f] if f >= 0 else [fold == g for g in folds]
-                t32[f"c{int(round(c * 100))}"].append(
-                    float(np.mean([unc[c][m].mean() for m in groups])))
-                t32[f"coverage{int(round(c * 100))}"].append(
-                    float(np.mean([(abs_err[m] <= unc[c][m]).mean() for m in groups])))
-        return t32
-
-    mest = np.stack([mve["sin"], mve["cos"]], axis=1)
-    merr = np.abs(angle_error_deg(to_angle(mest), mve["label_angle"]))
-    t32 = table_3_2(mve["sin"], mve["cos"], mve["var_sin"], mve["var_cos"], merr, mve["fold"])
     if not np.array_equal(np.sort(mve["row"]), np.sort(cnn["row"])):
         raise MFMError(f"tactile.evaluate@{P}: tactile.mve@{P} and tactile.cnn@{P} predicted "
                        f"different images")
-    at = np.argsort(mve["row"])[np.argsort(np.argsort(cnn["row"]))]  # mve rows in cnn order
-    t32p = table_3_2(cnn["sin"], cnn["cos"], mve["var_sin"][at], mve["var_cos"][at], err,
-                     cnn["fold"])
+    us = np.arange(0.0, 30.0 + 1e-9, float(e["curve_step_deg"]))
+    table_u = [float(u) for u in e["table_uncertainties_deg"]]
+    confs = [float(c) for c in e["confidences"]]
+    point = float(e["error_rate_point_deg"])
+
+    # Table 3.1 and Figure 3.5, of the CNN and of the linear baseline on the same frames
+    t31 = {}
+    err = {}
+    for prefix, pred in (("", cnn), ("linear_", lin)):
+        err[prefix] = ev.abs_direction_error(pred["sin"], pred["cos"], pred["label_angle"])
+        write_table(ctx.out / f"{prefix}error_rate_curve.parquet",
+                    ev.error_rate_curves(err[prefix], pred["fold"], us))
+        write_table(ctx.out / f"{prefix}by_direction.parquet",
+                    ev.error_by_direction(err[prefix], pred["label_angle"], pred["fold"]))
+        t31[prefix] = ev.table_3_1(err[prefix], pred["fold"], table_u)
+        write_table(ctx.out / f"{prefix}table_3_1.parquet", t31[prefix])
+    # Table 3.2: the MVE's variance around its own jointly trained mean (phase 3), and around
+    # the primary CNN's estimate (3.3.4: "the estimated variance of the point estimate from
+    # the primary NN"), both shown
+    merr = ev.abs_direction_error(mve["sin"], mve["cos"], mve["label_angle"])
+    t32 = ev.table_3_2(mve["sin"], mve["cos"], mve["var_sin"], mve["var_cos"], merr, mve["fold"],
+                       confs)
+    at = ev.reorder(mve["row"], cnn["row"])
+    t32p = ev.table_3_2(cnn["sin"], cnn["cos"], mve["var_sin"][at], mve["var_cos"][at], err[""],
+                        cnn["fold"], confs)
     write_table(ctx.out / "table_3_2_primary.parquet", t32p)
     write_table(ctx.out / "table_3_2.parquet", t32)
     # robustness slices: speed and grip force, joined from the trials table
@@ -117,56 +82,25 @@ def evaluate(ctx) -> None:
                                                           trials["trial_id"], strict=True))}
     ti = np.array([key[(s, int(t))] for s, t in zip(cnn["session_file"], cnn["trial_id"],
                                                      strict=True)])
-    speed = trials["speed"][ti]
-    grip = trials["grip_force"][ti]
-    rob = {"slice": [], "value": [], "images": [], "median_error_deg": [],
-           **{f"u{u:g}": [] for u in table_u}, "linear_median_error_deg": [],
-           **{f"linear_u{u:g}": [] for u in table_u}}
-    edges = [float(g) for g in e["grip_slices_n"]]
-    slices = [("speed_m_s", float(v), speed == v) for v in sorted(set(speed.tolist()))]
-    slices += [("grip_force_n_from", lo, (grip >= lo) & (grip < hi))
-               for lo, hi in zip(edges[:-1], edges[1:], strict=True)]
-    for name, v, m in slices:
-        if not m.any():
-            continue
-        rob["slice"].append(name)
-        rob["value"].append(v)
-        rob["images"].append(int(m.sum()))
-        rob["median_error_deg"].append(float(np.median(err[m])))
-        rob["linear_median_error_deg"].append(float(np.median(lin_err[m])))
-        for u, r in zip(table_u, error_rate_at(err[m], np.array(table_u)), strict=True):
-            rob[f"u{u:g}"].append(float(r))
-        for u, r in zip(table_u, error_rate_at(lin_err[m], np.array(table_u)), strict=True):
-            rob[f"linear_u{u:g}"].append(float(r))
+    rob = ev.robustness(err[""], err["linear_"], trials["speed"][ti], trials["grip_force"][ti],
+                        table_u, [float(g) for g in e["grip_slices_n"]])
     write_table(ctx.out / "robustness.parquet", rob)
-    # 3.4.3's verdict ("no meaningful impact"), measured against how much the median error
-    # moves between folds anyway: a slice matters when its median differs from the overall
-    # median by more than twice the folds' standard deviation of the median
-    spread = float(np.std([np.median(err[cnn["fold"] == f]) for f in folds], ddof=1)) \
-        if len(folds) > 1 else float("nan")
-    overall = float(np.median(err))
-    verdicts = {}
-    for name in dict.fromkeys(rob["slice"]):
-        meds = [m for s, m in zip(rob["slice"], rob["median_error_deg"], strict=True) if s == name]
-        diff = max(abs(m - overall) for m in meds)
-        verdicts[name] = {"max_abs_diff_deg": diff, "fold_spread_deg": spread,
-                          "verdict": "no meaningful impact" if diff <= 2 * spread
-                          else "an impact beyond the fold-to-fold spread"}
-    res10 = uncertainty_at_error_rate(err, 0.10)
-    res20 = uncertainty_at_error_rate(err, 0.20)
+    res10 = ev.uncertainty_at_error_rate(err[""], 0.10)
+    res20 = ev.uncertainty_at_error_rate(err[""], 0.20)
     c90 = t32["c90"][-1] if "c90" in t32 else float("nan")
     ctx.metrics({
-        "images": int(len(err)),
-        "median_error_deg": float(np.median(err)),
-        "table_3_1_average": {f"u{u:g}": t31[f"u{u:g}"][-1] for u in table_u},
+        "images": int(len(err[""])),
+        "median_error_deg": float(np.median(err[""])),
+        "table_3_1_average": {f"u{u:g}": t31[""][f"u{u:g}"][-1] for u in table_u},
         "uncertainty_at_10pct_error_deg": res10, "angular_resolution_at_10pct_deg": 2 * res10,
         "uncertainty_at_20pct_error_deg": res20, "angular_resolution_at_20pct_deg": 2 * res20,
-        "error_rate_at_7_5_deg": float(error_rate_at(err, 7.5)[0]),
+        f"error_rate_at_{point:g}_deg".replace(".", "_"): float(ev.error_rate_at(err[""],
+                                                                               point)[0]),
         "table_3_2_average": {k: v[-1] for k, v in t32.items() if k != "fold"},
         "table_3_2_primary_average": {k: v[-1] for k, v in t32p.items() if k != "fold"},
         "calibration_uncertainty_90pct_vs_10pct_error_deg": [c90, res10],
         "mve_median_error_deg": float(np.median(merr)),
-        "linear_median_error_deg": float(np.median(lin_err)),
-        "robustness_verdicts": verdicts,
-        "linear_table_3_1_average": {f"u{u:g}": lin_t31[f"u{u:g}"][-1] for u in table_u},
+        "linear_median_error_deg": float(np.median(err["linear_"])),
+        "robustness_verdicts": ev.slice_verdicts(rob, err[""], cnn["fold"]),
+        "linear_table_3_1_average": {f"u{u:g}": t31["linear_"][f"u{u:g}"][-1] for u in table_u},
     })

@@ -33,12 +33,13 @@ def force_benchmark(ctx) -> None:
 
     import numpy as np
 
-    from stages.tactile.cnn import (
+    from stages.tactile.evaluation import (
+        abs_direction_error,
         angle_error_deg,
+        by_model,
         error_by_direction,
         error_rate_at,
         error_rate_curves,
-        to_angle,
     )
     from stages.tactile.force_net import (
         CheckpointError,
@@ -104,8 +105,7 @@ def force_benchmark(ctx) -> None:
     label = idx["label_angle"][sel]
     fold = idx["fold"][sel]
     cnn = read_table(ctx.input(f"tactile.cnn@{P}", "predictions.parquet"))
-    err_c = np.abs(angle_error_deg(to_angle(np.stack([cnn["sin"], cnn["cos"]], axis=1)),
-                                   cnn["label_angle"]))
+    err_c = abs_direction_error(cnn["sin"], cnn["cos"], cnn["label_angle"])
     results = [("cnn", err_c, cnn["label_angle"], cnn["fold"])]
     preds = {k: [] for k in ("model", "fold", "trial_id", "session_file", "step", "label_angle",
                              "fx", "fy", "fz", "in_plane_angle", "abs_error_deg")}
@@ -132,16 +132,11 @@ def force_benchmark(ctx) -> None:
         metrics[f"error_rate_{name}_at"] = {f"u{u:g}": float(error_rate_at(err, u)[0])
                                             for u in (5.0, 10.0, 15.0)}
     us = np.arange(0.0, 180.0 + 1e-9, float(b["curve_step_deg"]))
-    curve: dict[str, list] = {"model": []}
-    by_dir: dict[str, list] = {"model": []}
-    for name, err, lab, fo in results:
-        for table, part in ((curve, error_rate_curves(err, fo, us)),
-                            (by_dir, error_by_direction(err, lab, fo))):
-            table["model"] += [name] * len(part["fold"])
-            for k, v in part.items():
-                table.setdefault(k, []).extend(v)
-    write_table(ctx.out / "error_rate_curve.parquet", curve)
-    write_table(ctx.out / "by_direction.parquet", by_dir)
+    write_table(ctx.out / "error_rate_curve.parquet",
+                by_model([(name, error_rate_curves(err, fo, us)) for name, err, _, fo in results]))
+    write_table(ctx.out / "by_direction.parquet",
+                by_model([(name, error_by_direction(err, lab, fo))
+                          for name, err, lab, fo in results]))
     write_table(ctx.out / "predictions.parquet", {k: np.concatenate(v) for k, v in preds.items()})
     if note:
         metrics["note"] = note

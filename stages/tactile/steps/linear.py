@@ -32,7 +32,7 @@ def linear(ctx) -> None:
     import numpy as np
 
     from pipeline import MFMError
-    from stages.tactile.cnn import direction_targets
+    from stages.tactile.evaluation import direction_targets
     from stages.tactile.steps.cnn import image_rows
     from stages.tactile.steps.images import image_frames
     from stages.tactile.steps.io import read_table, write_table

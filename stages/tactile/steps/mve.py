@@ -3,7 +3,8 @@
 Phase 1 is the fold's direction CNN from tactile.cnn (the mean network trained alone on the
 MSE, on the fold's training images). Phase 2 trains the variance network (same architecture,
 exponential output) on eq. 3.3 with the mean network frozen. Phase 3 trains both jointly on
-eq. 3.3 in its beta-NLL form (beta 0.5, a tenth of the learning rate): with the plain joint NLL
+eq. 3.3 in its beta-NLL form (params joint_beta 0.5 and joint_lr_factor, a tenth of the
+learning rate; joint_beta = 0 is eq. 3.3 as printed): with the plain joint NLL
 the 1/var factor of the most certain images pulled the mean network off and every variance grew.
 Phases 2 and 3 use the same training images as phase 1. Nix and Weigend held out a separate
 subset, so the variance is not fitted to residuals the mean network has memorised; that would
@@ -38,7 +39,8 @@ def train_fold(job: dict) -> dict:
     mean_net.to(dev)
     var_net.to(dev)
     losses = train_mve(mean_net, var_net, xt, yt, TrainConfig(**job["train"]),
-                       job["variance_epochs"], job["joint_epochs"], g)
+                       job["variance_epochs"], job["joint_epochs"], g,
+                       joint_lr_factor=job["joint_lr_factor"], joint_beta=job["joint_beta"])
     xv = torch.from_numpy(x[test]).to(dev)
     mean, var = predict(mean_net, xv).cpu().numpy(), predict(var_net, xv).cpu().numpy()
     mean_net.cpu()
@@ -68,6 +70,7 @@ def mve(ctx) -> None:
     jobs = [{"images": images, "fold": f, "channels": c["channels"], "sensor": c["sensor"],
              "train": train, "cnn": str(cnn_dir / "models" / f"fold-{f + 1}.safetensors"),
              "variance_epochs": m["variance_epochs"], "joint_epochs": m["joint_epochs"],
+             "joint_lr_factor": m["joint_lr_factor"], "joint_beta": m["joint_beta"],
              "threads": ctx.threads, "seed": ctx.seed(f"fold-{f}") % 2**31,
              "device": device} for f in folds]
     results = ctx.map(train_fold, jobs, desc=f"tactile.mve@{ctx.item} folds")
