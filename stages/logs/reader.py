@@ -271,77 +271,65 @@ def _stamps(block: np.ndarray) -> np.ndarray:
     return sec * 1_000_000_000 + nsec
 
 
-def decode_biotac(payloads: list[bytes]) -> dict[str, np.ndarray] | None:
-    """mfm_msgs/msg/BioTac in bulk: stamp, pdc, tdc, tac, pac (n, 22), electrodes (n, 19)."""
+#: The fixed CDR layouts the fast path decodes: after the std_msgs/Header, each field in order,
+#: aligned to its element size as CDR aligns it. (name, dtype, count): count 1 is a column (n,),
+#: more an (n, count) block; dtype "bool" is a byte read as a flag.
+LAYOUTS: dict[str, tuple[tuple[str, str, int], ...]] = {
+    "mfm_msgs/msg/BioTac": (("pdc", "<i2", 1), ("tdc", "<i2", 1), ("tac", "<i2", 1),
+                            ("pac", "<i2", 22), ("electrodes", "<i2", 19)),
+    "geometry_msgs/msg/WrenchStamped": (("wrench", "<f8", 6),),    # fx fy fz tx ty tz
+    "mfm_msgs/msg/TensionControl": (
+        ("phase", "u1", 1), ("active", "bool", 1), ("force", "<f8", 3),
+        ("force_reference", "<f8", 3), ("force_magnitude_reference", "<f8", 1),
+        ("velocity_reference", "<f8", 3), ("u", "<f8", 3), ("u_f", "<f8", 1),
+        ("command_velocity", "<f8", 3), ("inverse_condition_number", "<f8", 1),
+        ("grasp_position", "<f8", 3)),
+    "geometry_msgs/msg/PoseStamped": (("position", "<f8", 3), ("orientation", "<f8", 4)),
+}
+
+
+def decode_fixed(schema: str, payloads: list[bytes]) -> dict[str, np.ndarray] | None:
+    """The messages of a schema in ``LAYOUTS`` in bulk: ``stamp`` (the header's, int64 ns) and
+    each field as one array over the messages; None when the payloads differ in length (a
+    layout that is not fixed after all: the caller falls back to ``decode_generic``), or when
+    their headers' frame ids differ in length (equal payload lengths can hide that in the
+    alignment padding, which would shift every field)."""
+    fields = LAYOUTS[schema]
     block = _fixed(payloads)
     if block is None:
         return None
-    if len(block) == 0:
-        return {"stamp": np.zeros(0, np.int64), "pdc": np.zeros(0, np.int16),
-                "tdc": np.zeros(0, np.int16), "tac": np.zeros(0, np.int16),
-                "pac": np.zeros((0, 22), np.int16), "electrodes": np.zeros((0, 19), np.int16)}
-    off = _aligned(_header_end(payloads[0]), 2)
-    scalars = _field(block, off, "<i2", 3)
-    return {"stamp": _stamps(block), "pdc": scalars[:, 0].copy(), "tdc": scalars[:, 1].copy(),
-            "tac": scalars[:, 2].copy(), "pac": _field(block, off + 6, "<i2", 22),
-            "electrodes": _field(block, off + 50, "<i2", 19)}
-
-
-def decode_wrench(payloads: list[bytes]) -> dict[str, np.ndarray] | None:
-    """geometry_msgs/msg/WrenchStamped in bulk: stamp, wrench (n, 6) [fx fy fz tx ty tz]."""
-    block = _fixed(payloads)
-    if block is None:
-        return None
-    if len(block) == 0:
-        return {"stamp": np.zeros(0, np.int64), "wrench": np.zeros((0, 6))}
-    off = _aligned(_header_end(payloads[0]), 8)
-    return {"stamp": _stamps(block), "wrench": _field(block, off, "<f8", 6)}
-
-
-TENSION_FIELDS = (("force", 3), ("force_reference", 3), ("force_magnitude_reference", 1),
-                  ("velocity_reference", 3), ("u", 3), ("u_f", 1), ("command_velocity", 3),
-                  ("inverse_condition_number", 1), ("grasp_position", 3))
-
-
-def decode_tension_control(payloads: list[bytes]) -> dict[str, np.ndarray] | None:
-    """mfm_msgs/msg/TensionControl in bulk: stamp, phase, active and the float fields."""
-    block = _fixed(payloads)
-    if block is None:
-        return None
-    n_values = sum(k for _, k in TENSION_FIELDS)
-    if len(block) == 0:
-        out = {"stamp": np.zeros(0, np.int64), "phase": np.zeros(0, np.uint8),
-               "active": np.zeros(0, bool)}
-        out.update({name: np.zeros((0, k)) if k > 1 else np.zeros(0)
-                    for name, k in TENSION_FIELDS})
-        return out
-    off = _header_end(payloads[0])
-    flags = _field(block, off, "u1", 2)
-    values = _field(block, _aligned(off + 2, 8), "<f8", n_values)
-    out = {"stamp": _stamps(block), "phase": flags[:, 0].copy(), "active": flags[:, 1] != 0}
-    i = 0
-    for name, k in TENSION_FIELDS:
-        out[name] = values[:, i: i + k].copy() if k > 1 else values[:, i].copy()
-        i += k
+    if len(block) and len(np.unique(_field(block, 12, "<u4", 1))) > 1:
+        return None  # equal lengths, but frame ids of different lengths: the padding differs
+    out = {"stamp": _stamps(block) if len(block) else np.zeros(0, np.int64)}
+    off = _header_end(payloads[0]) if len(block) else 0
+    for name, dtype, count in fields:
+        raw = "u1" if dtype == "bool" else dtype
+        shape = (0, count) if count > 1 else (0,)
+        if not len(block):
+            out[name] = np.zeros(shape, bool if dtype == "bool" else raw)
+            continue
+        off = _aligned(off, np.dtype(raw).itemsize)
+        v = _field(block, off, raw, count)
+        off += np.dtype(raw).itemsize * count
+        v = v if count > 1 else v[:, 0].copy()
+        out[name] = v != 0 if dtype == "bool" else v
     return out
 
 
-def decode_pose(payloads: list[bytes]) -> dict[str, np.ndarray] | None:
-    """geometry_msgs/msg/PoseStamped in bulk: stamp, position (n, 3), orientation (n, 4)."""
-    block = _fixed(payloads)
-    if block is None:
-        return None
-    if len(block) == 0:
-        return {"stamp": np.zeros(0, np.int64), "position": np.zeros((0, 3)),
-                "orientation": np.zeros((0, 4))}
-    off = _aligned(_header_end(payloads[0]), 8)
-    v = _field(block, off, "<f8", 7)
-    return {"stamp": _stamps(block), "position": v[:, :3].copy(), "orientation": v[:, 3:].copy()}
+def _fast_decoder(schema: str):
+    def decode(payloads: list[bytes]) -> dict[str, np.ndarray] | None:
+        return decode_fixed(schema, payloads)
+
+    decode.__doc__ = f"{schema} in bulk (``decode_fixed``)"
+    return decode
 
 
-FAST = {"mfm_msgs/msg/BioTac": decode_biotac, "geometry_msgs/msg/WrenchStamped": decode_wrench,
-        "mfm_msgs/msg/TensionControl": decode_tension_control,
-        "geometry_msgs/msg/PoseStamped": decode_pose}
+#: schema name -> its bulk decoder
+FAST = {schema: _fast_decoder(schema) for schema in LAYOUTS}
+decode_biotac = FAST["mfm_msgs/msg/BioTac"]
+decode_wrench = FAST["geometry_msgs/msg/WrenchStamped"]
+decode_tension_control = FAST["mfm_msgs/msg/TensionControl"]
+decode_pose = FAST["geometry_msgs/msg/PoseStamped"]
 
 
 def decode_generic(schema_name: str, schema_text: str, payloads: list[bytes]) -> list[object]:
