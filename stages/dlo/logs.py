@@ -68,8 +68,9 @@ def read_run(path: Path) -> dict:
     td = _topic(path, scan, CONTROL, "mfm_msgs/msg/TensionControl")
     data = decode_tension_control(td.payloads)
     if data is None:
-        raise LogError(path, "messages of unequal lengths or frame ids (expected the fixed layout of "
-                       "mfm_msgs/msg/TensionControl with frame_id 'task')", topic=CONTROL)
+        raise LogError(path, "messages of unequal lengths or frame ids (expected the fixed "
+                       "layout of mfm_msgs/msg/TensionControl with frame_id 'task')",
+                       topic=CONTROL)
     if len(data["stamp"]) < 2:
         raise LogError(path, "fewer than two control steps", topic=CONTROL)
     _check_times(path, CONTROL, data["stamp"], "control steps (header stamps)")
@@ -168,7 +169,8 @@ def read_demo(path: Path) -> dict:
         raise LogError(path, f"no {DEMO} topic (geometry_msgs/msg/PoseStamped) in the log")
     d = decode_pose(scan.topics[DEMO].payloads)
     if d is None:
-        raise LogError(path, "pose messages of unequal lengths or frame ids (expected the fixed layout of geometry_msgs/msg/PoseStamped)", topic=DEMO)
+        raise LogError(path, "pose messages of unequal lengths or frame ids (expected the "
+                       "fixed layout of geometry_msgs/msg/PoseStamped)", topic=DEMO)
     if len(d["stamp"]) < 2:
         raise LogError(path, "fewer than two demonstration poses", topic=DEMO)
     _check_times(path, DEMO, d["stamp"], "demonstration poses")
