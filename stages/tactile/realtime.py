@@ -300,8 +300,8 @@ def replay(session: str, models: str, sensor_topic: str = "/biotac/left",
                               f"{', '.join(sorted(scan.all_topics)) or 'no topics'})")
     frames = decode_biotac(scan.topics[sensor_topic].payloads)
     if frames is None:
-        raise ReplayError(f"{session}, topic {sensor_topic}: BioTac messages of unequal lengths or frame ids "
-                          f"(expected mfm_msgs/msg/BioTac)")
+        raise ReplayError(f"{session}, topic {sensor_topic}: BioTac messages of unequal lengths "
+                          f"or frame ids (expected mfm_msgs/msg/BioTac)")
     if checked:
         print(f"models {models}: {checked}")
     est = DirectionEstimator(mean_net, var_net)
