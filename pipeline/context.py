@@ -73,6 +73,18 @@ class SeededRng:
         return g
 
 
+def configure_torch(threads: int, seed: int) -> Any:
+    """torch set up for a reproducible run in this process: ``threads`` threads, deterministic
+    algorithms, the global seed. ``Context.torch`` does this for the stage's process; a
+    ``ctx.map`` worker that uses torch calls it itself (a worker is another process)."""
+    import torch
+
+    torch.set_num_threads(threads)
+    torch.use_deterministic_algorithms(True)
+    torch.manual_seed(seed)
+    return torch
+
+
 def _call_by_name(root: str, module: str, qualname: str, item: Any) -> Any:
     """Run ``module.qualname(item)`` in a worker that may not have the workspace on its path."""
     if root not in sys.path:
@@ -140,6 +152,17 @@ class Context:
             ) from None
         return base / rel if rel else base
 
+    def simulate_missing(self, source_param: str, raw: str, what: str) -> None:
+        """In a recording stage, before it simulates the raw logs that ``raw`` (a data_raw/
+        folder) lacks: go on when the param ``source_param`` is "sim"; when it is "files" (the
+        logs must come from a robot) stop with an error that says where to put ``what``."""
+        src = self.params[source_param]
+        if src == "files":
+            raise MFMError(f"{self.name}: {source_param} = \"files\" but {raw} holds no logs; "
+                           f"put {what} there or set {source_param} = \"sim\"")
+        if src != "sim":
+            raise MFMError(f"{source_param} = {src!r}: expected \"sim\" or \"files\"")
+
     # -- randomness and torch -----------------------------------------------------------------
     def seed(self, name: str) -> int:
         return derive_seed(int(self.params["seed"]), self.name, name)
@@ -155,12 +178,7 @@ class Context:
     def torch(self) -> Any:
         """torch, configured for reproducibility: thread count from params, deterministic
         algorithms, and the global seed derived from this stage's name."""
-        import torch
-
-        torch.set_num_threads(self.threads)
-        torch.use_deterministic_algorithms(True)
-        torch.manual_seed(self.seed("torch-global"))
-        return torch
+        return configure_torch(self.threads, self.seed("torch-global"))
 
     # -- metrics ------------------------------------------------------------------------------
     def metrics(self, values: dict[str, Any]) -> None:

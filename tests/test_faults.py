@@ -301,7 +301,7 @@ def project(tmp_path_factory):
     ("tactile.cnn.epochs=0", "expected an int in [1, 100000]"),
     ("tactile.trials.max_bad_fraction=1.5", "expected a number in [0, 1]"),
     ("tactile.hmm.covariance=spherical", 'expected one of "full", "diag"'),
-    ("tactile.sim.joint_kp=[1.0, 2.0]", "expected a list of 7 values"),
+    ("wam.joint_kp=[1.0, 2.0]", "expected a list of 7 values"),
     ("dlo.record.start_time=yesterday", "expected an ISO 8601 time"),
     ("tactile.force_benchmark.checkpoint=/etc", "/etc lacks model.ckpt.index"),
     ("tactile.force_benchmark.checkpoint=.", "lacks model.ckpt.index"),

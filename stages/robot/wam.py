@@ -23,6 +23,10 @@ LINK_MASS = (10.7677, 3.8749, 1.8023, 2.4007, 0.1237, 0.4176, 0.0691)
 LIMITS = ((-2.6, 2.6), (-2.0, 2.0), (-2.8, 2.8), (-0.9, 3.1), (-4.76, 1.24), (-1.6, 1.6),
           (-3.0, 3.0))
 EFFORT = (60.0, 60.0, 45.0, 30.0, 10.0, 10.0, 5.0)  # N m, continuous joint torques
+#: The joint position servo's gains, libbarrett's defaults for the 7-DOF WAM (N m/rad, N m s/rad):
+#: the arm's compliance in both testbeds (params.toml [wam] holds the run's values).
+SERVO_KP = (900.0, 2500.0, 600.0, 500.0, 50.0, 50.0, 8.0)
+SERVO_KD = (10.0, 20.0, 5.0, 2.0, 0.5, 0.5, 0.05)
 JOINT_NAMES = tuple(f"wam_j{i}" for i in range(1, 8))
 
 

@@ -23,7 +23,7 @@ from datetime import datetime
 
 import numpy as np
 
-from pipeline import MFMError, stage
+from pipeline import stage
 
 TOPICS = {
     "/dlo/control": "mfm_msgs/msg/TensionControl",
@@ -208,7 +208,7 @@ def _write_demo(path, demo: dict, t0_ns: int, meta: dict) -> None:
 
 
 @stage("dlo.record", foreach=["post", "cleat"], recording=True,
-       params=["dlo.record", "dlo.robot", "dlo.fishing_line", "dlo.rope", "dlo.post",
+       params=["dlo.record", "dlo.robot", "wam", "dlo.fishing_line", "dlo.rope", "dlo.post",
                "dlo.cleat", "dlo.tuning"],
        outputs=["dlo/{item}/"])
 def record(ctx) -> None:
@@ -218,15 +218,11 @@ def record(ctx) -> None:
 
     task = ctx.item
     rec = ctx.params.table("dlo.record")
-    if rec["source"] == "files":
-        raise MFMError(f"dlo.record@{task}: source = \"files\" but data_raw/dlo/{task}/ holds "
-                       f"no logs; put the run MCAP files there (docs/raw-logs.md) or set "
-                       f"dlo.record.source = \"sim\"")
-    if rec["source"] != "sim":
-        raise MFMError(f"dlo.record.source = {rec['source']!r}: expected \"sim\" or \"files\"")
+    ctx.simulate_missing("dlo.record.source", f"data_raw/dlo/{task}/",
+                         "the run MCAP files (docs/raw-logs.md)")
     import dataclasses
 
-    robot = ctx.params.table("dlo.robot")
+    robot = {**ctx.params.table("dlo.robot"), **ctx.params.table("wam")}
     spec = ctx.params.table("dlo.post")
     tuning = ctx.params.table("dlo.tuning")
     folder = ctx.out / "dlo" / task

@@ -41,7 +41,7 @@ import numpy as np
 
 from stages.dlo.controllers import dls_joint_velocity
 from stages.robot.wam import LIMITS as WAM_LIMITS
-from stages.robot.wam import kinematics, wam_urdf
+from stages.robot.wam import SERVO_KD, SERVO_KP, kinematics, wam_urdf
 
 G = 9.81
 
@@ -115,8 +115,8 @@ class Scene:
 class RobotConfig:
     physics_hz: int = 2000
     control_hz: int = 500
-    joint_kp: tuple[float, ...] = (900.0, 2500.0, 600.0, 500.0, 50.0, 50.0, 8.0)
-    joint_kd: tuple[float, ...] = (10.0, 20.0, 5.0, 2.0, 0.5, 0.5, 0.05)
+    joint_kp: tuple[float, ...] = SERVO_KP
+    joint_kd: tuple[float, ...] = SERVO_KD
     sensor_length: float = 0.03               # wrist F/T sensor body
     sensor_mass: float = 0.15
     hand_length: float = 0.15                 # sensor face to the grasp point

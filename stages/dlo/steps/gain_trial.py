@@ -12,7 +12,7 @@ from __future__ import annotations
 from pipeline import stage
 
 
-@stage("dlo.gain_trial", params=["dlo.gain_trial", "dlo.cleat", "dlo.robot", "dlo.rope",
+@stage("dlo.gain_trial", params=["dlo.gain_trial", "dlo.cleat", "dlo.robot", "wam", "dlo.rope",
                                  "dlo.tuning.derivative_filter_n"],
        outputs=["result.json"])
 def gain_trial(ctx) -> None:
@@ -29,7 +29,7 @@ def gain_trial(ctx) -> None:
     cleat = dict(ctx.params.table("dlo.cleat"), kp=g["kp"], kd=g["kd"], gamma_1=g["gamma_1"])
     cleat["derivative_tau"] = derivative_tau(g["kp"], g["kd"],
                                              ctx.params["dlo.tuning.derivative_filter_n"])
-    robot = robot_config(ctx.params.table("dlo.robot"))
+    robot = robot_config({**ctx.params.table("dlo.robot"), **ctx.params.table("wam")})
     scene = Scene(kind="cleat")
     seed = ctx.seed("cleat")
     demo = demonstration(scene, cleat, np.random.default_rng(seed), hz=robot.control_hz)

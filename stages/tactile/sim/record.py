@@ -94,7 +94,7 @@ def _session_start_ns(start_iso: str, session: int) -> int:
 
 
 @stage("tactile.record", foreach=["ch2", "ch3"], recording=True,
-       params=["tactile.protocol.{item}", "tactile.sim", "tactile.record"],
+       params=["tactile.protocol.{item}", "tactile.sim", "tactile.record", "wam"],
        outputs=["tactile/{item}/"])
 def record(ctx) -> None:
     """Simulate the protocol's trials on the tactile testbed; one MCAP per session."""
@@ -108,19 +108,14 @@ def record(ctx) -> None:
 
     P = ctx.item
     rec = ctx.params.table("tactile.record")
-    if rec["source"] == "files":
-        raise MFMError(
-            f"tactile.record@{P}: source = \"files\" but data_raw/tactile/{P}/ holds no logs; "
-            f"put the session MCAP files there (docs/raw-logs.md) or set "
-            f"tactile.record.source = \"sim\"")
-    if rec["source"] != "sim":
-        raise MFMError(f"tactile.record.source = {rec['source']!r}: expected \"sim\" or \"files\"")
+    ctx.simulate_missing("tactile.record.source", f"data_raw/tactile/{P}/",
+                         "the session MCAP files (docs/raw-logs.md)")
     protocol = Protocol.from_params(P, ctx.params.table(f"tactile.protocol.{P}"))
     sim = ctx.params.table("tactile.sim")
     cfg = TestbedConfig(
         contact_angle_deg=protocol.contact_angle_deg,
         physics_hz=int(sim["physics_hz"]),
-        joint_kp=tuple(sim["joint_kp"]), joint_kd=tuple(sim["joint_kd"]),
+        joint_kp=tuple(ctx.params["wam.joint_kp"]), joint_kd=tuple(ctx.params["wam.joint_kd"]),
         wrench_hz=int(rec["wrench_hz"]), joint_hz=int(rec["joint_hz"]),
         skin=SkinParams(stiffness=sim["skin_stiffness"], damping=sim["skin_damping"],
                         mu_static=sim["mu_static"], mu_kinetic=sim["mu_kinetic"]),

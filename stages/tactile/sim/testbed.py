@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from stages.robot.wam import LIMITS as WAM_LIMITS
-from stages.robot.wam import wam_urdf
+from stages.robot.wam import SERVO_KD, SERVO_KP, wam_urdf
 from stages.tactile.sim.biotac import BioTacModel, SensorInstance
 from stages.tactile.sim.skin import SkinContact, SkinParams
 
@@ -42,8 +42,8 @@ class TestbedConfig:
     contact_angle_deg: float = 30.0
     physics_hz: int = 500
     # the WAM's joint position servo (libbarrett default gains, N m/rad and N m s/rad)
-    joint_kp: tuple[float, ...] = (900.0, 2500.0, 600.0, 500.0, 50.0, 50.0, 8.0)
-    joint_kd: tuple[float, ...] = (10.0, 20.0, 5.0, 2.0, 0.5, 0.5, 0.05)
+    joint_kp: tuple[float, ...] = SERVO_KP
+    joint_kd: tuple[float, ...] = SERVO_KD
     object_width: float = 4.75 * INCH
     face_size: float = 3.0 * INCH
     plate_thickness: float = 0.004

@@ -41,33 +41,50 @@ def load_images(folder, channels: str, sensor: int):
     return x.astype(np.float32), direction_targets(rows["label_angle"]), rows
 
 
-def torch_setup(threads: int, seed: int):
-    import torch
+def fold_setup(job: dict):
+    """In a fold worker: torch configured for the job (threads, deterministic, its seed), a
+    generator with that seed, the device, and the images split into the fold's training part
+    and its test part. Returns (torch, generator, device, x, y, rows, test mask)."""
+    from pipeline.context import configure_torch
+    from stages.tactile.cnn import resolve_device
 
-    torch.set_num_threads(threads)
-    torch.use_deterministic_algorithms(True)
-    torch.manual_seed(seed)
+    torch = configure_torch(job["threads"], job["seed"])
     g = torch.Generator()
-    g.manual_seed(seed)
-    return torch, g
+    g.manual_seed(job["seed"])
+    dev = resolve_device(job["device"])  # in this worker too: CUDA's deterministic settings
+    x, y, rows = load_images(job["images"], job["channels"], job["sensor"])
+    return torch, g, dev, x, y, rows, rows["fold"] == job["fold"]
+
+
+def fold_jobs(ctx, c: dict, images, **per_fold) -> tuple[list[int], list[dict], str]:
+    """(folds, one job per fold, device) for a network stage: the images, the fold, the
+    tactile.cnn settings, threads and the fold's seed, and ``per_fold`` (a name -> function of
+    the fold, or a value for every fold)."""
+    from stages.tactile.steps.io import read_table
+
+    folds = sorted(set(read_table(images / "index.parquet")["fold"].tolist()))
+    train, device = training_setup(ctx, c)
+    jobs = [{"images": images, "fold": f, "channels": c["channels"], "sensor": c["sensor"],
+             "train": train, "threads": ctx.threads, "seed": ctx.seed(f"fold-{f}") % 2**31,
+             "device": device, **{k: v(f) if callable(v) else v for k, v in per_fold.items()}}
+            for f in folds]
+    return folds, jobs, device
+
+
+def save_fold_models(out, folds: list[int], results: list[dict]) -> None:
+    """models/fold-N.safetensors (N = fold + 1) from each fold worker's ``state``."""
+    (out / "models").mkdir()
+    for f, r in zip(folds, results, strict=True):
+        save_weights(out / "models" / f"fold-{f + 1}.safetensors", r["state"])
 
 
 def train_fold(job: dict) -> dict:
     """Worker: train and test one fold's direction CNN."""
     import numpy as np
 
-    from stages.tactile.cnn import (
-        TactileCNN,
-        TrainConfig,
-        predict,
-        resolve_device,
-        train_direction,
-    )
+    from stages.tactile.cnn import TactileCNN, TrainConfig, predict, train_direction
 
-    torch, g = torch_setup(job["threads"], job["seed"])
-    dev = resolve_device(job["device"])  # in this worker too: CUDA's deterministic settings
-    x, y, rows = load_images(job["images"], job["channels"], job["sensor"])
-    test = rows["fold"] == job["fold"]
+    torch, g, dev, x, y, rows, test = fold_setup(job)
     xt, yt = torch.from_numpy(x[~test]).to(dev), torch.from_numpy(y[~test]).to(dev)
     xv, yv = torch.from_numpy(x[test]).to(dev), torch.from_numpy(y[test]).to(dev)
     model = TactileCNN(in_channels=x.shape[1], head="direction")
@@ -111,21 +128,16 @@ def cnn(ctx) -> None:
     """Train the direction CNN of every fold and predict its test images."""
     import numpy as np
 
-    from stages.tactile.steps.io import read_table, write_table
+    from stages.tactile.steps.io import write_table
 
     c = ctx.params.table("tactile.cnn")
     images = ctx.input(f"tactile.images@{ctx.item}")
-    folds = sorted(set(read_table(images / "index.parquet")["fold"].tolist()))
-    train, device = training_setup(ctx, c)
-    jobs = [{"images": images, "fold": f, "channels": c["channels"], "sensor": c["sensor"],
-             "train": train, "threads": ctx.threads, "seed": ctx.seed(f"fold-{f}") % 2**31,
-             "device": device} for f in folds]
+    folds, jobs, device = fold_jobs(ctx, c, images)
     results = ctx.map(train_fold, jobs, desc=f"tactile.cnn@{ctx.item} folds")
     _, rows = image_rows(images, c["channels"], c["sensor"])
-    (ctx.out / "models").mkdir()
+    save_fold_models(ctx.out, folds, results)
     hist, test_hist, preds = [], [], []
     for f, r in zip(folds, results, strict=True):
-        save_weights(ctx.out / "models" / f"fold-{f + 1}.safetensors", r["state"])
         hist += [(f, i, v) for i, v in enumerate(r["batch_mse"])]
         test_hist += [(f, e, v) for e, v in enumerate(r["test_mse"])]
         preds.append((r["test_rows"], r["pred"]))

@@ -24,13 +24,10 @@ def train_fold(job: dict) -> dict:
     import numpy as np
     from safetensors.numpy import load_file
 
-    from stages.tactile.cnn import TactileCNN, TrainConfig, predict, resolve_device, train_mve
-    from stages.tactile.steps.cnn import load_images, torch_setup
+    from stages.tactile.cnn import TactileCNN, TrainConfig, predict, train_mve
+    from stages.tactile.steps.cnn import fold_setup
 
-    torch, g = torch_setup(job["threads"], job["seed"])
-    dev = resolve_device(job["device"])  # in this worker too: CUDA's deterministic settings
-    x, y, rows = load_images(job["images"], job["channels"], job["sensor"])
-    test = rows["fold"] == job["fold"]
+    torch, g, dev, x, y, rows, test = fold_setup(job)
     xt, yt = torch.from_numpy(x[~test]).to(dev), torch.from_numpy(y[~test]).to(dev)
     mean_net = TactileCNN(in_channels=x.shape[1], head="direction")
     mean_net.load_state_dict({k: torch.from_numpy(v) for k, v in load_file(job["cnn"]).items()})
@@ -58,26 +55,20 @@ def mve(ctx) -> None:
     """Train each fold's variance network on top of its direction CNN."""
     import numpy as np
 
-    from stages.tactile.steps.cnn import image_rows, save_weights, training_setup
-    from stages.tactile.steps.io import read_table, write_table
+    from stages.tactile.steps.cnn import fold_jobs, image_rows, save_fold_models
+    from stages.tactile.steps.io import write_table
 
     c = ctx.params.table("tactile.cnn")
     m = ctx.params.table("tactile.mve")
     images = ctx.input(f"tactile.images@{ctx.item}")
     cnn_dir = ctx.input(f"tactile.cnn@{ctx.item}")
-    folds = sorted(set(read_table(images / "index.parquet")["fold"].tolist()))
-    train, device = training_setup(ctx, c)
-    jobs = [{"images": images, "fold": f, "channels": c["channels"], "sensor": c["sensor"],
-             "train": train, "cnn": str(cnn_dir / "models" / f"fold-{f + 1}.safetensors"),
-             "variance_epochs": m["variance_epochs"], "joint_epochs": m["joint_epochs"],
-             "joint_lr_factor": m["joint_lr_factor"], "joint_beta": m["joint_beta"],
-             "threads": ctx.threads, "seed": ctx.seed(f"fold-{f}") % 2**31,
-             "device": device} for f in folds]
+    folds, jobs, device = fold_jobs(
+        ctx, c, images, cnn=lambda f: str(cnn_dir / "models" / f"fold-{f + 1}.safetensors"),
+        **{k: m[k] for k in ("variance_epochs", "joint_epochs", "joint_lr_factor",
+                             "joint_beta")})
     results = ctx.map(train_fold, jobs, desc=f"tactile.mve@{ctx.item} folds")
     _, rows = image_rows(images, c["channels"], c["sensor"])
-    (ctx.out / "models").mkdir()
-    for f, r in zip(folds, results, strict=True):
-        save_weights(ctx.out / "models" / f"fold-{f + 1}.safetensors", r["state"])
+    save_fold_models(ctx.out, folds, results)
     order = np.concatenate([r["test_rows"] for r in results])
     mean = np.concatenate([r["mean"] for r in results])
     var = np.concatenate([r["var"] for r in results])
