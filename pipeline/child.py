@@ -138,6 +138,7 @@ def child_main(conn: Any, spec: dict[str, Any]) -> None:
         out=spec["out"],
         params=spec["params"],
         inputs=spec["inputs"],
+        upstream=spec.get("upstream"),
         deps=spec["deps"],
         profile=spec["profile"],
         log=log,

@@ -123,6 +123,7 @@ class Context:
         log: logging.Logger,
         executor_url: str | None = None,
         workers: int = 1,
+        upstream: dict[str, dict[str, Any] | None] | None = None,
     ):
         self.name = name
         self.item = item
@@ -130,6 +131,9 @@ class Context:
         self.out = out
         self.params = DeclaredParams(name, params)
         self.inputs = inputs
+        #: per declared input: {"key", "outputs_hash", "env"} as the engine recorded it for
+        #: this run (None when it has no record), for a stage that states its provenance
+        self.upstream: dict[str, dict[str, Any] | None] = dict(upstream or {})
         self.deps = deps
         self.profile = profile
         self.log = log

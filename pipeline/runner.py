@@ -309,6 +309,16 @@ class Engine:
         self.cache.save()
         return out
 
+    def upstream_record(self, name: str) -> dict[str, Any] | None:
+        """What a stage is told of its input ``name`` (``Context.upstream``): the key and the
+        outputs' hash it was made with, and the environment it ran in; from this run's lock
+        (a sweep variant's own), None when the lock has no entry for it."""
+        e = self.lock["stages"].get(name)
+        if not e:
+            return None
+        return {"key": e.get("key"), "outputs_hash": e.get("outputs_hash"),
+                "env": e.get("env") or {}}
+
     # -- running ----------------------------------------------------------------------------
     def _lock_entry(self, st: Stage, d: Decision, outputs: dict[str, Any], meta: dict[str, Any]):
         return {

@@ -45,6 +45,7 @@ def spawn(engine, st, d) -> Running:
         "out": tmp,
         "params": d.parts["params"],
         "inputs": {u: engine.input_dirs[u] for u in st.upstream},
+        "upstream": {u: engine.upstream_record(u) for u in st.upstream},
         "deps": engine.dep_paths(st),
         "profile": engine.params.profile,
         "log": engine.layout.log(st.name),

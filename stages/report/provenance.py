@@ -10,20 +10,18 @@ from pipeline.hashing import code_version
 
 
 def provenance(ctx, inputs: list[str]) -> dict:
-    """What the report was made from: its inputs' keys and output hashes (from the lock),
-    the code version, the raw logs' first dates, the environment."""
+    """What the report was made from: its inputs' keys and output hashes (as the engine hands
+    them to the stage, ``ctx.upstream``: this run's, a sweep variant's own), the code version,
+    the raw logs' first dates, the environment."""
     import hashlib
 
-    lock_path = ctx.root / "artifacts" / "mfm.lock"
     stages = {}
     env = {}
-    if lock_path.exists():
-        lock = json.loads(lock_path.read_text())
-        for name in inputs:
-            e = lock.get("stages", {}).get(name)
-            if e:
-                stages[name] = {"key": e.get("key"), "outputs_hash": e.get("outputs_hash")}
-                env = env or e.get("env", {})
+    for name in inputs:
+        e = ctx.upstream.get(name)
+        if e:
+            stages[name] = {"key": e.get("key"), "outputs_hash": e.get("outputs_hash")}
+            env = env or e.get("env", {})
     digest = hashlib.sha256(json.dumps(stages, sort_keys=True).encode()).hexdigest()
     # what the engine keyed this stage on (deps=[CODE_VERSION]): the checkout of this file
     version = code_version(Path(__file__).resolve().parent)
