@@ -33,6 +33,10 @@ class CheckpointError(Exception):
 
 
 # -- crc32c (Castagnoli), as TensorFlow checks tensor data ------------------------------------
+# Pure Python, table-driven: 0.15 s over the ICRA 2019 checkpoint's 1.15 MB, about 400x a
+# compiled CRC and 95 % of the checkpoint's read, but 1 % of the benchmark's inference and read
+# once per stage (bench_force_net.py, AMD EPYC, 2026-12-18). A dependency (google-crc32c) would
+# buy 0.15 s per stage: not worth one more package to install; revisit for larger checkpoints.
 
 
 def _crc32c_table() -> list[int]:
