@@ -173,7 +173,7 @@ def cleat_run(job: dict) -> dict:
                  kd=job["tuning"]["kd_factor"] * zn["zn_kd"] * scale)
     cleat["derivative_tau"] = derivative_tau(cleat["kp"], cleat["kd"],
                                              job["tuning"]["derivative_filter_n"])
-    scene = Scene(kind="cleat")
+    scene = Scene(kind="cleat", hand_pitch_deg=float(cleat["hand_pitch_deg"]))
     demo = demonstration(scene, cleat, np.random.default_rng(job["seed"]), hz=robot.control_hz)
     log = run_cleat(dlo, robot, scene, cleat, demo, job["seed"])
     info = dict(log.info)

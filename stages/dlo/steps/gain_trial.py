@@ -30,7 +30,7 @@ def gain_trial(ctx) -> None:
     cleat["derivative_tau"] = derivative_tau(g["kp"], g["kd"],
                                              ctx.params["dlo.tuning.derivative_filter_n"])
     robot = robot_config({**ctx.params.table("dlo.robot"), **ctx.params.table("wam")})
-    scene = Scene(kind="cleat")
+    scene = Scene(kind="cleat", hand_pitch_deg=float(cleat["hand_pitch_deg"]))
     seed = ctx.seed("cleat")
     demo = demonstration(scene, cleat, np.random.default_rng(seed), hz=robot.control_hz)
     log = run_cleat(dlo_from(ctx.params, "rope"), robot, scene, cleat, demo, seed)
