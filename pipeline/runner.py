@@ -126,6 +126,9 @@ class Engine:
         # every stage's inputs to the recorded ones.
         self.outputs_hash: dict[str, str] = {}
         self.input_dirs: dict[str, Path] = {}
+        # the lock whose records a stage is told of its inputs (upstream_record): this run's,
+        # or for `mfm verify` the workspace's, so that a rerun sees what the run it checks saw
+        self.pinned_lock: dict[str, Any] | None = None
 
     # -- identity ---------------------------------------------------------------------------
     def dep_paths(self, st: Stage) -> dict[str, Path]:
@@ -312,8 +315,9 @@ class Engine:
     def upstream_record(self, name: str) -> dict[str, Any] | None:
         """What a stage is told of its input ``name`` (``Context.upstream``): the key and the
         outputs' hash it was made with, and the environment it ran in; from this run's lock
-        (a sweep variant's own), None when the lock has no entry for it."""
-        e = self.lock["stages"].get(name)
+        (a sweep variant's own; the verified workspace's under `mfm verify`), None when the
+        lock has no entry for it."""
+        e = (self.pinned_lock or self.lock)["stages"].get(name)
         if not e:
             return None
         return {"key": e.get("key"), "outputs_hash": e.get("outputs_hash"),

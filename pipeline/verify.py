@@ -83,6 +83,7 @@ def _verify(layout, targets, jobs, executor, workers, keep, echo) -> tuple[bool,
         )
         sub.outputs_hash.update(eng.outputs_hash)
         sub.input_dirs.update(eng.input_dirs)
+        sub.pinned_lock = eng.lock  # what the verified run's stages were told of their inputs
         for n in only:  # the stages verified are rerun; their recorded inputs stay pinned
             if eng.graph.stages[n].recording:
                 sub.input_dirs[n] = layout.raw

@@ -139,7 +139,8 @@ def test_same_seed_gives_identical_weights():
 # -- the frozen mean of MVE phase 2, precision and device (issue 17) ---------------------------
 
 
-def _mve_reference(mean_net, var_net, x, y, cfg, variance_epochs, joint_epochs, generator):
+def _mve_reference(mean_net, var_net, x, y, cfg, variance_epochs, joint_epochs, generator, *,
+                   joint_lr_factor, joint_beta):
     """MVE phases 2 and 3 as first written: the frozen mean network rerun on every batch."""
     from stages.tactile.cnn import iterate_batches, mve_loss
 
@@ -151,7 +152,7 @@ def _mve_reference(mean_net, var_net, x, y, cfg, variance_epochs, joint_epochs, 
     for phase, epochs in (("variance", variance_epochs), ("joint", joint_epochs)):
         joint = phase == "joint"
         params = list(var_net.parameters()) + (list(mean_net.parameters()) if joint else [])
-        opt = torch.optim.Adam(params, lr=cfg.lr * (0.1 if joint else 1.0),
+        opt = torch.optim.Adam(params, lr=cfg.lr * (joint_lr_factor if joint else 1.0),
                                weight_decay=cfg.weight_decay)
         for _ in range(epochs):
             var_net.train()
@@ -162,7 +163,7 @@ def _mve_reference(mean_net, var_net, x, y, cfg, variance_epochs, joint_epochs, 
                 else:
                     with torch.no_grad():
                         mean = mean_net(x[idx])
-                loss = mve_loss(mean, var_net(x[idx]), y[idx], 0.5 if joint else 0.0)
+                loss = mve_loss(mean, var_net(x[idx]), y[idx], joint_beta if joint else 0.0)
                 opt.zero_grad(set_to_none=True)
                 loss.backward()
                 opt.step()
@@ -185,7 +186,8 @@ def test_frozen_mean_computed_once_gives_the_same_bits_as_rerunning_it():
         mean_net, var_net = TactileCNN(), TactileCNN(head="variance")
         mean_net.scale.fill_(float(x.std()))
         var_net.scale.copy_(mean_net.scale)
-        out = fn(mean_net, var_net, x, y, TrainConfig(batch_size=256), 2, 1, g)
+        out = fn(mean_net, var_net, x, y, TrainConfig(batch_size=256), 2, 1, g,
+                 joint_lr_factor=0.1, joint_beta=0.5)
         if fn is train_mve:
             out = (out, {k: v.clone() for k, v in var_net.state_dict().items()})
         runs.append(out)

@@ -535,3 +535,33 @@ def test_code_version_dep_makes_a_stage_stale_after_a_commit(empty_ws):
     assert "plain" not in st.stdout   # status lists the stale stages only
     ws.mfm("run")
     assert ws.out("stamp", "v").read_text() == second
+
+
+PROVENANCE_STAGE = """
+    import json
+    from pipeline import stage
+
+    @stage("prov", inputs=["total", "side"], outputs=["upstream.json"])
+    def prov(ctx):
+        rec = {n: {k: (ctx.upstream[n] or {}).get(k) for k in ("key", "outputs_hash")}
+               for n in ("total", "side")}
+        (ctx.out / "upstream.json").write_text(json.dumps(rec, sort_keys=True))
+"""
+
+
+def test_a_stage_is_told_its_inputs_keys_and_hashes_and_verify_replays_them(ws):
+    """ctx.upstream: each declared input's key and outputs' hash as this run's lock records
+    them; `mfm verify` reruns the stage with the verified run's records, so it matches."""
+    ws.write("toy/prov.py", PROVENANCE_STAGE)
+    ws.write("toy/registry.py", "import toy.gen, toy.square, toy.total, toy.side, toy.prov\n")
+    ws.mfm("run")
+    lock = ws.lock()["stages"]
+    got = json.loads(ws.out("prov", "upstream.json").read_text())
+    assert got == {n: {"key": lock[n]["key"], "outputs_hash": lock[n]["outputs_hash"]}
+                   for n in ("total", "side")}
+    r = ws.mfm("verify", "prov", "total")
+    assert "ok    prov: 1 files identical" in r.stdout, r.stdout
+    # a changed input reaches the stage through the lock of the run that changed it
+    ws.mfm("run", "--set", "side.word=bye")
+    got = json.loads(ws.out("prov", "upstream.json").read_text())
+    assert got["side"]["key"] == ws.lock()["stages"]["side"]["key"] != lock["side"]["key"]
