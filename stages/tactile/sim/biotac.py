@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from stages.tactile.electrodes import ELECTRODE_NORMALS, ELECTRODE_POS_MM  # noqa: F401
+from stages.tactile.electrodes import ELECTRODE_NORMALS, ELECTRODE_POS_MM
 
 N_ELECTRODES = 19
 PAC_PER_FRAME = 22
