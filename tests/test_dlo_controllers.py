@@ -158,40 +158,52 @@ def test_loop_transfer_equals_eq_4_11_evaluated_directly():
     assert not r["stable"] and r["at_w"] < 1e-3
 
 
-def _around(centre_yz, radius, a0, a1, x=0.75, n=60):
-    """Points on a circle about a horn's axis (along x), at angles measured as seen from the
-    robot (looking along +x, so the robot's left, +y, is on the left of the picture)."""
-    a = np.linspace(a0, a1, n)
-    return np.stack([np.full(n, x), centre_yz[0] - radius * np.cos(a),
-                     centre_yz[1] + radius * np.sin(a)], axis=1)
+CLEAT = {"centre_yz": [0.0, 0.22], "bar_x": 0.70, "bar_radius": 0.02, "length": 0.44,
+         "stem_height": 0.12, "stem_width": 0.04, "board_x": 0.80}
 
 
-def test_horn_wraps_tell_a_figure_eight_from_a_loop_round_both_horns():
-    from stages.dlo.analysis import horn_wraps, is_figure_eight
+def _polyline(*pts, n=40):
+    """Points along straight segments between (x, y, z) corners."""
+    pts = [np.asarray(p, float) for p in pts]
+    return np.concatenate([p + np.linspace(0.0, 1.0, n, endpoint=False)[:, None] * (q - p)
+                           for p, q in zip(pts[:-1], pts[1:], strict=True)] + [pts[-1][None]])
 
-    horns = {"horns_yz": [[0.0, 0.3], [0.0, 0.5]], "horn_reach_m": 0.04,
-             "horn_x_range": [0.70, 0.80]}
-    r = 0.025
-    # an eight: under the bottom horn counterclockwise from its left (180 -> 360 + 30 deg,
-    # i.e. 210 deg), across, over the top horn clockwise (150 -> -30 deg, 180 deg)
-    eight = np.concatenate([
-        _around(horns["horns_yz"][0], r, math.pi, 2 * math.pi + math.radians(30)),
-        _around(horns["horns_yz"][1], r, math.radians(150), math.radians(-30))])
-    w = horn_wraps(eight, horns)
-    assert w[0] == pytest.approx(210.0, abs=0.5)
-    assert w[1] == pytest.approx(-180.0, abs=0.5)
-    assert is_figure_eight(w)
-    # a loop round both: the same sense on both horns
-    loop = np.concatenate([
-        _around(horns["horns_yz"][0], r, math.pi, 2 * math.pi),
-        _around(horns["horns_yz"][1], r, 0.0, math.pi)])
-    w = horn_wraps(loop, horns)
-    assert w == pytest.approx([180.0, 180.0], abs=0.5)
-    assert not is_figure_eight(w)
-    # points in front of the horns' tips (x out of range) are not on the horns
-    off = eight.copy()
-    off[:, 0] = 0.5
-    assert horn_wraps(off, horns) == [0.0, 0.0]
+
+def test_cleat_passes_tell_a_cleat_hitch_from_a_turn_round_the_base():
+    """A rope drawn by hand round the cleat (bar axis x = 0.70, its back at 0.72, the turns'
+    plane x = 0.75, the face side x = 0.65): the passes and their directions as drawn."""
+    from stages.dlo.analysis import cleat_passes, is_figure_eight
+
+    back, front = 0.75, 0.65
+    # tied off at the robot's right below the stem, behind the bottom horn to the left, up,
+    # behind the top horn to the right: the turn round the base
+    turn = [(back, -0.14, 0.13), (back, 0.06, 0.15), (back, 0.06, 0.30), (back, -0.08, 0.31)]
+    t = _polyline(*turn)
+    assert cleat_passes(t, CLEAT) == ["B+", "T-"]
+    assert not is_figure_eight(cleat_passes(t, CLEAT))
+    # then out in front, down across the face to the left, back behind the bottom horn to the
+    # right: the eight's crossing
+    hitch = _polyline(*turn, (front, -0.10, 0.33), (front, 0.10, 0.10), (back, 0.10, 0.10),
+                      (back, -0.15, 0.08))
+    assert cleat_passes(hitch, CLEAT) == ["B+", "T-", "F+", "B-"]
+    assert is_figure_eight(cleat_passes(hitch, CLEAT))
+    # the same rope half a metre to the robot's left of the cleat, or one
+    # passing above the top tip, makes no pass
+    assert cleat_passes(hitch + np.array([0.0, 0.5, 0.0]), CLEAT) == []
+    assert cleat_passes(_polyline((back, -0.2, 0.46), (back, 0.2, 0.46)), CLEAT) == []
+    # a face crossing between two passes behind the same horn is not an eight
+    assert not is_figure_eight(["B+", "F-", "B+"])
+    assert is_figure_eight(["T-", "F+", "B-"])
+
+
+def test_hitch_part_ends_at_the_grasp_point():
+    from stages.dlo.analysis import hitch_part
+
+    pts = _polyline((0.7, 0.0, 0.0), (0.7, 0.0, 0.5), (0.7, 0.3, 0.5))
+    grasp = np.array([0.7, 0.0, 0.5])
+    part = hitch_part(pts, grasp)
+    assert np.allclose(part[-1], grasp) and np.allclose(part[0], pts[0])
+    assert len(part) == 41
 
 
 # --- 4.4.3 in consistent units: per-joint couplings from the WAM's Jacobian -------------------

@@ -112,15 +112,17 @@ def test_publish_copies_a_report_into_reports_and_refuses_a_smoke_one(smoke, tmp
 
 
 def test_cleat_run_ends_in_a_figure_eight_with_fvt_in_phases_1_and_4(smoke):
-    """The simulated 4.5.2: the rope's logged centreline after phase 4 wraps the two horns in
-    opposite senses (stages.dlo.analysis.horn_wraps), and FVT regulated in phases 1 and 4."""
+    """The simulated 4.5.2: the rope's logged centreline after phase 4 crosses the bar's face
+    between passes behind the two horns (stages.dlo.analysis.cleat_passes), and FVT regulated in
+    phases 1 and 4."""
     import json
 
     from stages.dlo.logs import read_run
 
     cleat = json.loads((smoke.root / "artifacts" / "dlo.analysis" / "cleat.json").read_text())
-    bottom, top = cleat["horn_wrap_after_deg"]["phase4"]
-    assert cleat["figure_eight"] and abs(bottom) >= 90 and abs(top) >= 90 and bottom * top < 0
+    passes = cleat["passes_after"]["phase4"]
+    assert cleat["figure_eight"] and {"B", "T", "F"} <= {p[0] for p in passes}
+    assert cleat["passes_after"]["phase1"][:2] == ["B+", "T-"]     # the turn round the base
     assert cleat["phase1_active_s"] > 0.5 and cleat["phase4_active_s"] > 0.5
     run = read_run(smoke.root / "data_raw" / "dlo" / "cleat" / "fvt-rope.mcap")
     assert len(run["shapes"]) > 10 and run["shapes"][0][1].shape[1] == 3

@@ -4,7 +4,7 @@ Error in force magnitude = |f| - f* (N; positive when the DLO is too taut). Offs
 3-D force vector = the angle between measured and reference force vectors (degrees). The 95 %
 rise time of a step: from the step's onset t0 to the first time the force magnitude reaches
 f0 + 0.95 (f* - f0), f0 being the magnitude at the onset. Wraps around the cleat's horns:
-``horn_wraps``.
+``cleat_passes``.
 """
 
 from __future__ import annotations
@@ -44,39 +44,63 @@ def mean_std(x: np.ndarray) -> tuple[float, float]:
     return float(x.mean()), float(x.std())
 
 
-def horn_wraps(points: np.ndarray, horns: dict) -> list[float]:
-    """How far a DLO centreline goes around each horn of a cleat, in signed degrees.
+def cleat_passes(points: np.ndarray, cleat: dict) -> list[str]:
+    """Where a DLO centreline goes round a horn cleat, as the sequence of its passes from the
+    anchored end: ``B`` behind the bottom horn, ``T`` behind the top horn (between the horn and
+    the board), ``F`` over the bar's face, each with the direction it crosses the bar in (``+``
+    toward world +y, ``-`` toward -y).
 
     ``points`` (n, 3): the centreline in the world frame, from the anchored end to the hand.
-    ``horns``: ``horns_yz`` (the horns' (y, z) centres; their axes are along x),
-    ``horn_reach_m`` (a point within this distance of an axis lies on that horn) and
-    ``horn_x_range`` (the x extent of the horns). For each horn, the angle about its axis swept
-    by the first consecutive run of on-horn points from the anchored end, positive
-    counterclockwise as seen from the robot (looking along +x, world +y to the left). A
-    figure-eight wraps the two horns in opposite senses; a plain loop round both, in the same
-    sense."""
+    ``cleat``: ``centre_yz`` (the bar's middle), ``bar_x`` and ``bar_radius`` (its axis, vertical,
+    and radius), ``length`` (tip to tip) and ``stem_height`` (the stem's extent along the bar). A
+    point is behind a horn when it lies within the bar's width (|y - y_c| < bar_radius), behind
+    the bar (x > bar_x + bar_radius) and along that horn (between the stem and the tip); over
+    the face when in front of the bar (x < bar_x - bar_radius) between the tips. A pass is a run
+    of such points; its direction is the sign of y from the last point before it to the first
+    after it."""
     pts = np.asarray(points, float)
-    x0, x1 = horns["horn_x_range"]
+    yc, zc = cleat["centre_yz"]
+    xb, rb = cleat["bar_x"], cleat["bar_radius"]
+    half, stem = cleat["length"] / 2, cleat["stem_height"] / 2
+    y, z = pts[:, 1] - yc, pts[:, 2] - zc
+    band = np.abs(y) < rb
+    cls = np.full(len(pts), "", dtype=object)
+    cls[band & (pts[:, 0] > xb + rb) & (z > stem) & (z < half)] = "T"
+    cls[band & (pts[:, 0] > xb + rb) & (z < -stem) & (z > -half)] = "B"
+    cls[band & (pts[:, 0] < xb - rb) & (np.abs(z) < half)] = "F"
     out = []
-    for y, z in horns["horns_yz"]:
-        d = np.stack([-(pts[:, 1] - y), pts[:, 2] - z], axis=1)   # seen from the robot
-        near = (np.linalg.norm(d, axis=1) < horns["horn_reach_m"]) & (pts[:, 0] >= x0) & (
-            pts[:, 0] <= x1)
-        idx = np.flatnonzero(near)
-        gaps = np.flatnonzero(np.diff(idx) > 1)
-        run = idx[: gaps[0] + 1] if len(gaps) else idx
-        if len(run) < 2:
-            out.append(0.0)
+    i = 0
+    while i < len(pts):
+        if not cls[i]:
+            i += 1
             continue
-        ang = np.unwrap(np.arctan2(d[run, 1], d[run, 0]))
-        out.append(float(np.degrees(ang[-1] - ang[0])))
+        j = i
+        while j + 1 < len(pts) and cls[j + 1] == cls[i]:
+            j += 1
+        before, after = y[max(i - 1, 0)], y[min(j + 1, len(pts) - 1)]
+        sense = "+" if after > before else "-"
+        out.append(f"{cls[i]}{sense}")
+        i = j + 1
     return out
 
 
-def is_figure_eight(wraps: list[float], at_least_deg: float = 90.0) -> bool:
-    """Both horns wrapped at least ``at_least_deg``, in opposite senses."""
-    return (len(wraps) == 2 and min(abs(w) for w in wraps) >= at_least_deg
-            and wraps[0] * wraps[1] < 0)
+def hitch_part(points: np.ndarray, grasp: np.ndarray) -> np.ndarray:
+    """The part of a DLO centreline (n, 3) from its anchored end to the grasp point: the rope
+    beyond the hand (its tail) is not part of the hitch."""
+    pts = np.asarray(points, float)
+    k = int(np.argmin(np.linalg.norm(pts - np.asarray(grasp, float), axis=1)))
+    return pts[: k + 1]
+
+
+def is_figure_eight(passes: list[str]) -> bool:
+    """A cleat hitch's figure-eight: the DLO crosses the bar's face between a pass behind one
+    horn and a pass behind the other (a turn round the base alone, behind both horns with no
+    crossing, is not one)."""
+    behind = [(k, p[0]) for k, p in enumerate(passes) if p[0] in "BT"]
+    for (k0, h0), (k1, h1) in zip(behind[:-1], behind[1:], strict=True):
+        if h0 != h1 and any(p[0] == "F" for p in passes[k0 + 1:k1]):
+            return True
+    return False
 
 
 def near_limits(q: np.ndarray, limits: np.ndarray, margin_rad: float) -> dict:

@@ -176,10 +176,12 @@ def chapter4(ctx, rep: Report, pub: dict, out: Path) -> None:
         ours, reading = "not measured", ("the log has no DLO shape (simulated runs log "
                                          "/sim/dlo/shape; a real robot would need a camera)")
     else:
-        ours = " / ".join(f"{x:+.0f} deg" for x in cleat["horn_wrap_deg"])
+        ours = " ".join(cleat["cleat_passes"]) or "no pass"
         reading = ("a figure-eight" if cleat["figure_eight"] else "not a figure-eight (that "
-                   "needs both horns wrapped >= 90 deg in opposite senses; docs/dlo.md)")
-    tc.add("rope around the horns (bottom, top; + counterclockwise seen from the robot)", ours,
+                   "needs the rope over the bar's face between passes behind the two horns; "
+                   "docs/dlo.md)")
+    tc.add("the rope's passes round the cleat from its tie-off (B/T: behind the bottom/top "
+           "horn, F: over the face; +/-: toward the robot's left/right)", ours,
            "a completed figure-eight", reading)
     rep.numbers["cleat"] = {"ours": cleat, "published": pub["cleat"]}
     body.append(("table", tc))
@@ -294,9 +296,10 @@ def chapter4(ctx, rep: Report, pub: dict, out: Path) -> None:
                  "task's phases (red dotted: phase boundaries and FVT stage 1's start)."))
     shapes = {k.split("/")[-1]: fig[k] for k in fig.files if k.startswith("cleat/shape/")}
     if shapes:
-        figures.cleat_shapes(shapes, fig["cleat/horns_yz"], cleat.get("horn_wrap_after_deg", {}),
+        figures.cleat_shapes(shapes, fig["cleat/geometry"], cleat.get("passes_after", {}),
                              out / "figures" / "cleat_rope.png")
-        body.append(("figure", "cleat_rope.png", "The simulated rope at the end of each cleat "
-                     "phase, seen from the robot (grey: the horns; o: the anchored end, x: the "
-                     "free end of the tail beyond the hand): the simulator's ground truth, logged "
-                     "on /sim/dlo/shape."))
+        body.append(("figure", "cleat_rope.png", "The simulated rope from its tie-off (o) to the "
+                     "hand (x) at the end of each cleat phase, seen from the robot (light grey: "
+                     "the bar, its ends the horns; dark: the stem behind it; dashed: where the "
+                     "rope lies behind the bar): the simulator's ground truth, logged on "
+                     "/sim/dlo/shape."))

@@ -252,23 +252,29 @@ def cleat_phases(t: np.ndarray, f: np.ndarray, bounds: list[float], f_star: floa
     return _save(fig, path)
 
 
-def cleat_shapes(shapes: dict[str, np.ndarray], horns_yz: np.ndarray, wraps: dict,
+def cleat_shapes(shapes: dict[str, np.ndarray], geometry: np.ndarray, passes: dict,
                  path: Path) -> Path:
-    """The rope's centreline at the end of each cleat phase, seen from the robot (world +y to
-    the left), the horns as circles."""
+    """The rope's centreline (tie-off to hand) at the end of each cleat phase, seen from the
+    robot (world +y to the left): the bar and the stem as rectangles, the rope solid where it
+    lies in front of the bar's axis and dashed behind it. ``geometry``: the cleat's centre
+    (y, z), bar radius, length, stem height and width, and the bar's axis x."""
     plt = _plt()
+    yc, zc, rb, length, stem_h, stem_w, bar_x = (float(v) for v in geometry)
     names = sorted(shapes)
-    fig, axes = plt.subplots(1, len(names), figsize=(2.4 * len(names), 3.0), squeeze=False)
+    fig, axes = plt.subplots(1, len(names), figsize=(2.4 * len(names), 3.4), squeeze=False)
     for ax, name in zip(axes[0], names, strict=True):
         pts = shapes[name]
-        for y, z in horns_yz:
-            ax.add_patch(plt.Circle((-y, z), 0.012, color="0.5"))
-        ax.plot(-pts[:, 1], pts[:, 2], "b-", lw=1.2)
+        ax.add_patch(plt.Rectangle((-yc - rb, zc - length / 2), 2 * rb, length, color="0.8"))
+        ax.add_patch(plt.Rectangle((-yc - stem_w / 2, zc - stem_h / 2), stem_w, stem_h,
+                                   color="0.45"))
+        behind = pts[:, 0] > bar_x
+        for k in range(len(pts) - 1):
+            ax.plot(-pts[k:k + 2, 1], pts[k:k + 2, 2], "b" + ("--" if behind[k] and behind[k + 1]
+                                                             else "-"), lw=1.2)
         ax.plot(-pts[0, 1], pts[0, 2], "ko", ms=3)
         ax.plot(-pts[-1, 1], pts[-1, 2], "rx", ms=5)
-        w = wraps.get(name, [])
-        ax.set_title(name + ("\n" + " / ".join(f"{x:+.0f}" for x in w) + " deg" if w else ""),
-                     fontsize=8)
+        seq = passes.get(name, [])
+        ax.set_title(name + ("\n" + " ".join(seq) if seq else ""), fontsize=8)
         ax.set_aspect("equal")
         ax.set_xlabel("-y (m)", fontsize=7)
         ax.tick_params(labelsize=6)

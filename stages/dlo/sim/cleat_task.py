@@ -9,7 +9,7 @@ import time
 
 import numpy as np
 
-from stages.dlo.analysis import horn_wraps, is_figure_eight
+from stages.dlo.analysis import cleat_passes, hitch_part, is_figure_eight
 from stages.dlo.controllers import (
     FVTController,
     velocity_profile,
@@ -21,66 +21,107 @@ CLEAT_PHASES = ["phase1", "phase2", "phase3", "phase4"]
 
 
 def cleat_layout(scene: Scene, cleat: dict) -> dict:
-    """Key points of the cleat task (world frame). The rope lies in a plane parallel to the
-    board, ``wrap_depth`` in front of it (half way along the horns, behind their heads): its
-    standing part is tied off in that plane beside the bottom horn (``anchor_yz``, relative to
-    the bottom horn's centre), and the hand starts below the bottom horn (``start_yz``)."""
+    """Key points of the cleat task (world frame). The turns round the stem lie in a plane
+    parallel to the board, ``wrap_depth`` in front of it (behind the bar, which stands
+    ``cleat_gap`` off the board); the rope's standing part is tied off in that plane beside the
+    bottom horn (``anchor_yz``, relative to the cleat's middle), and the hand starts below the
+    cleat (``start_yz``) with the rope hanging slack."""
     y, zc = scene.cleat_centre
-    zb, zt = zc - scene.cleat_horn_span / 2, zc + scene.cleat_horn_span / 2
     x = scene.board_x - cleat["wrap_depth"]
     ay, az = cleat["anchor_yz"]
     sy, sz = cleat["start_yz"]
-    return {"x": x, "y": y, "zb": zb, "zt": zt,
-            "anchor": np.array([x, y + ay, zb + az]), "start": np.array([x, y + sy, zb + sz])}
+    return {"x": x, "x_face": scene.board_x - cleat["face_depth"], "y": y, "zc": zc,
+            "anchor": np.array([x, y + ay, zc + az]), "start": np.array([x, y + sy, zc + sz])}
 
 
-def cleat_paths(scene: Scene, cleat: dict) -> dict[str, np.ndarray]:
-    """The paths the grasp point has to take for a figure-eight (world frame, in the rope's
-    plane; y is the robot's left). With the rope taut, a straight rope from one horn cannot
-    sweep past the other horn within the plane, so the hand carries the rope *through the gap*
-    between the horns while the rope is still slack, and the rope comes taut only round the
-    top horn (docs/dlo.md):
+def cleat_paths(scene: Scene, cleat: dict, rope_radius: float) -> dict[str, np.ndarray]:
+    """The paths the grasp point takes for a cleat hitch (world frame; y is the robot's left).
 
-    ``phase1``: up the +y side of the bottom horn (hooking it), over it through the gap, to the
-    -y side of the top horn and round it (through its top, a loop of radius ``loop_top``) to
-    ``top_end_deg``; ``phase3`` (after the slide): round the bottom horn again in the same
-    sense, up its +y side, through the gap, down its -y side and under it
-    (``phase3_sweep_deg`` on a loop of radius ``phase3_radius`` opening to
-    ``phase3_radius_end``; the rope slack: FVT is off);
-    ``phase4``: on round the bottom horn (``phase4_sweep_deg``), tightening the eight."""
+    ``phase1``, the turn round the base with the rope taut: from the start, out to where the
+    rope comes taut below the cleat, then round the cleat in the turns' plane (behind the bar:
+    the hand passes beside the horns and over the top horn's tip, never between a horn and the
+    board) from ``turn_deg[0]`` to ``turn_deg[1]`` about the cleat's middle (0 = the robot's
+    left, counterclockwise seen from the robot), where the rope of ``rope_to_hand`` is taut as
+    it wraps the stem (``taut_turn``): the rope hooks the bottom horn (passes behind it) and
+    wraps behind the top horn. ``phase3``, after the regrip: out in
+    front of the bar at the top horn's side, down across the bar's face to the bottom horn's
+    other side (the eight's crossing), back to the turns' plane below the bottom horn's tip
+    and under it, and up beside it: the rope passes behind the bottom horn a second time, in
+    the other direction. ``phase4``: on round the bottom horn (``phase4_sweep_deg`` about the
+    stem's bottom face, in the turns' plane; negative: clockwise seen from the robot),
+    tightening the hitch."""
     lay = cleat_layout(scene, cleat)
-    x, y, zb, zt = lay["x"], lay["y"], lay["zb"], lay["zt"]
+    x, xf, y, zc = lay["x"], lay["x_face"], lay["y"], lay["zc"]
     rad = math.radians
-
-    def arc(cy: float, cz: float, r, a0: float, a1: float, n: int = 100) -> np.ndarray:
-        a = np.linspace(a0, a1, n)
-        r = r(a) if callable(r) else r
-        return np.stack([np.full(n, x), cy + r * np.cos(a), cz + r * np.sin(a)], axis=1)
 
     def line(p: np.ndarray, q: np.ndarray, n: int = 30) -> np.ndarray:
         return p + np.linspace(0.0, 1.0, n)[:, None] * (q - p)
 
-    rb, rt = cleat["loop_bottom"], cleat["loop_top"]
-    start = lay["start"]
-    lift = arc(y, zb, rb, math.atan2(-0.05, rb), rad(90))
-    top = arc(y, zt, rt, rad(180), rad(cleat["top_end_deg"]))
-    phase1 = np.concatenate([line(start, lift[0]), lift, line(lift[-1], top[0]), top])
-    regrip = top[-1] + np.array([0.0, 0.0, -cleat["slide_m"]])
-    a3 = math.atan2(regrip[2] - zb, regrip[1] - y)
-    r3, r3_end = cleat["phase3_radius"], cleat["phase3_radius_end"]
-    a3_end = a3 + rad(cleat["phase3_sweep_deg"])
-    a_open = rad(180.0)          # past the gap and the -y side, the loop opens out
+    def at(xx: float, yz) -> np.ndarray:
+        return np.array([xx, y + yz[0], zc + yz[1]])
 
-    def r_loop(a: np.ndarray) -> np.ndarray:
-        return r3 + (r3_end - r3) * np.clip((a - a_open) / (a3_end - a_open), 0.0, 1.0)
-
-    loop3 = arc(y, zb, r_loop, a3, a3_end)
-    phase3 = np.concatenate([line(regrip, loop3[0], n=10), loop3])
-    phase4 = arc(y, zb, r3_end, a3_end, a3_end + rad(cleat["phase4_sweep_deg"]), n=40)
+    # the rope's centreline wraps the stem at its own radius off the faces
+    w, h = scene.cleat_stem_width / 2 + rope_radius, scene.cleat_stem_height / 2 + rope_radius
+    stem = np.array([[-w, -h], [w, -h], [w, h], [-w, h]])      # counterclockwise from the robot
+    anchor = lay["anchor"][1:] - np.array([y, zc])
+    # the person keeps the rope taut: the path asks for turn_pull_m more rope than there is
+    turn = np.array([at(x, yz) for yz in taut_turn(
+        anchor, stem, cleat["rope_to_hand"] + cleat["turn_pull_m"],
+        *(rad(a) for a in cleat["turn_deg"]))])
+    phase1 = np.concatenate([line(lay["start"], turn[0])[:-1], turn])
+    regrip = turn[-1] + np.array([0.0, 0.0, -cleat["slide_m"]])
+    yz3 = np.asarray(cleat["phase3_yz"], float).reshape(-1, 2)
+    pts3 = [regrip] + [at(xf if k < 2 else x, yz) for k, yz in enumerate(yz3)]
+    legs = [line(p, q)[:-1] for p, q in zip(pts3[:-1], pts3[1:], strict=True)]
+    phase3 = np.concatenate(legs + [pts3[-1:]])
+    # phase 4 goes on round the bottom horn: about the stem's bottom face, in the turns' plane
+    pivot = np.array([y, zc - scene.cleat_stem_height / 2])
+    d = pts3[-1][1:] - pivot
+    a4 = math.atan2(d[1], d[0]) + np.linspace(0.0, rad(cleat["phase4_sweep_deg"]), 40)
+    r4 = float(np.hypot(*d))
+    phase4 = np.stack([np.full_like(a4, x), pivot[0] + r4 * np.cos(a4),
+                       pivot[1] + r4 * np.sin(a4)], axis=1)
     return {"phase1": phase1, "phase3": phase3, "phase4": phase4}
 
 
-def demonstration(scene: Scene, cleat: dict, rng: np.random.Generator,
+def wrapped_length(anchor: np.ndarray, corners: np.ndarray, hand: np.ndarray) -> float:
+    """Length of a taut rope in a plane from ``anchor`` to ``hand`` that wraps a convex polygon
+    counterclockwise (``corners`` in counterclockwise order from the first the rope meets): each
+    corner in turn is wrapped while it lies to the right of the straight line on to the hand."""
+    p, total = np.asarray(anchor, float), 0.0
+    hand = np.asarray(hand, float)
+    for c in corners:
+        d, e = hand - p, c - p
+        if d[0] * e[1] - d[1] * e[0] >= 0.0:        # the corner is left of the line: free
+            break
+        total += float(np.hypot(*e))
+        p = c
+    return total + float(np.hypot(*(hand - p)))
+
+
+def taut_turn(anchor: np.ndarray, corners: np.ndarray, length: float, a0: float, a1: float,
+              n: int = 160) -> np.ndarray:
+    """Where a hand holding a rope of ``length`` taut goes as it carries the rope round a convex
+    polygon (the stem, in the turns' plane): for angles a0..a1 about the polygon's centre (the
+    origin; counterclockwise), the distance at which the wrapped rope is just taut. (n, 2)."""
+    from scipy.optimize import brentq
+
+    out = []
+    for a in np.linspace(a0, a1, n):
+        u = np.array([math.cos(a), math.sin(a)])
+
+        def f(r: float, u: np.ndarray = u) -> float:
+            return wrapped_length(anchor, corners, r * u) - length
+
+        r_lo = float(np.linalg.norm(corners, axis=1).max()) + 0.01
+        if f(r_lo) > 0:
+            raise ValueError(f"dlo.cleat: a rope of {length} m cannot reach round the stem at "
+                             f"{math.degrees(a):.0f} deg (rope_to_hand too short)")
+        out.append(brentq(f, r_lo, 2.0 * length + float(np.hypot(*anchor))) * u)
+    return np.array(out)
+
+
+def demonstration(scene: Scene, cleat: dict, rope_radius: float, rng: np.random.Generator,
                   hz: float = 500.0) -> dict:
     """A synthetic hand-guided demonstration, as the arm's encoders log it while a person
     guides the hand in gravity-compensation mode: per phase, the person's gesture of the path
@@ -92,7 +133,7 @@ def demonstration(scene: Scene, cleat: dict, rng: np.random.Generator,
     not demonstrated."""
     speed = cleat["demo_speed"]
     out = {}
-    for name, pts in cleat_paths(scene, cleat).items():
+    for name, pts in cleat_paths(scene, cleat, rope_radius).items():
         pts = pts[0] + (pts - pts[0]) * cleat[f"gesture_{name[-1]}"]
         seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
         arc_len = np.concatenate([[0.0], np.cumsum(seg)])
@@ -115,7 +156,7 @@ def run_cleat(dlo: DLO, robot: RobotConfig, scene: Scene, cleat: dict, demo: dic
     stays held where the hand held it), pay ``slide_m`` out of the coiled tail, slide the hand
     down to it and regrip. Phase 3: the second wrap, feedforward only (gamma_3). Phase 4: FVT
     stage 2 (gamma_4) tightens the rope. The rope's centreline is logged (``RunLog.shapes``)
-    and its wraps round the horns measured at the end (``horn_wraps``)."""
+    and its passes round the cleat measured at the end (``cleat_passes``)."""
     lay = cleat_layout(scene, cleat)
     anchor, start = lay["anchor"], lay["start"]
     free = float(np.linalg.norm(start - anchor))
@@ -213,26 +254,35 @@ def run_cleat(dlo: DLO, robot: RobotConfig, scene: Scene, cleat: dict, demo: dic
             log.events.append((step.t, name, "end"))
             log.shape(tb, force=True)
         log.info["wall_s"] = time.perf_counter() - wall
-        log.info.update(cleat_horns(scene, tb.dlo.sim_radius))
-        # the testbed's hand has no collision shape: how close the grasp point came to a horn's
-        # axis says how much room a real hand round the rope needs
+        geo = cleat_geometry(scene)
+        log.info["cleat_geometry"] = geo
+        # the testbed's hand has no collision shape: how close the grasp point came to the bar
+        # and to the board says how much room a real hand round the rope needs
         g = np.array([r[-3:] for r in log.rows])
-        log.info["hand_clearance_m"] = float(min(np.hypot(g[:, 1] - hy, g[:, 2] - hz).min()
-                                                 for hy, hz in log.info["horns_yz"]))
-        wraps = horn_wraps(log.shapes[-1][1], log.info)
-        log.info["horn_wrap_deg"] = wraps
-        log.info["figure_eight"] = is_figure_eight(wraps)
+        log.info["hand_clearance_m"] = bar_clearance(g, geo)
+        log.info["hand_board_clearance_m"] = float((scene.board_x - g[:, 0]).min())
+        passes = cleat_passes(hitch_part(log.shapes[-1][1], tb.grasp_world()), geo)
+        log.info["cleat_passes"] = passes
+        log.info["figure_eight"] = is_figure_eight(passes)
         return log
     finally:
         tb.close()
 
 
-def cleat_horns(scene: Scene, dlo_radius: float) -> dict:
-    """Where the horns are, for the wrap analysis (recorded in the run's metadata, so the
-    analysis needs no simulator): their (y, z) centres, the reach within which a DLO point
-    counts as on a horn, and the x range of the horns."""
-    y, zc = scene.cleat_centre
-    h = scene.cleat_horn_span / 2
-    return {"horns_yz": [[y, zc - h], [y, zc + h]],
-            "horn_reach_m": scene.cleat_horn_radius + 2.5 * dlo_radius,
-            "horn_x_range": [scene.board_x - scene.cleat_horn_length - 0.02, scene.board_x]}
+def cleat_geometry(scene: Scene) -> dict:
+    """Where the cleat is, for the wrap analysis (recorded in the run's metadata, so the
+    analysis needs no simulator)."""
+    return {"centre_yz": list(scene.cleat_centre), "bar_x": scene.cleat_bar_x,
+            "bar_radius": scene.cleat_bar_radius, "length": scene.cleat_length,
+            "stem_height": scene.cleat_stem_height, "stem_width": scene.cleat_stem_width,
+            "board_x": scene.board_x}
+
+
+def bar_clearance(points: np.ndarray, geo: dict) -> float:
+    """The closest approach of points (n, 3) to the cleat's bar (a capped cylinder), m."""
+    pts = np.asarray(points, float)
+    yc, zc = geo["centre_yz"]
+    radial = np.hypot(pts[:, 0] - geo["bar_x"], pts[:, 1] - yc) - geo["bar_radius"]
+    along = np.abs(pts[:, 2] - zc) - geo["length"] / 2
+    d = np.where(along > 0, np.hypot(np.maximum(radial, 0.0), along), radial)
+    return float(d.min())

@@ -174,7 +174,8 @@ def cleat_run(job: dict) -> dict:
     cleat["derivative_tau"] = derivative_tau(cleat["kp"], cleat["kd"],
                                              job["tuning"]["derivative_filter_n"])
     scene = Scene(kind="cleat", hand_pitch_deg=float(cleat["hand_pitch_deg"]))
-    demo = demonstration(scene, cleat, np.random.default_rng(job["seed"]), hz=robot.control_hz)
+    demo = demonstration(scene, cleat, dlo.sim_radius, np.random.default_rng(job["seed"]),
+                         hz=robot.control_hz)
     log = run_cleat(dlo, robot, scene, cleat, demo, job["seed"])
     info = dict(log.info)
     info.update({"kp": cleat["kp"], "kd": cleat["kd"], "derivative_tau_s":
@@ -281,10 +282,10 @@ def _record_cleat(ctx, folder, rec: dict, robot: dict, post: dict, tuning: dict)
         "gammas": json.dumps([cleat["gamma_1"], 1.0, cleat["gamma_3"], cleat["gamma_4"]])},
         robot, res)
     ctx.log.info("cleat: FVT kp %.4g kd %.4g; %.1f s simulated in %.1f s (real-time factor "
-                 "%.2f); rope around the horns (bottom, top): %s deg", info["kp"], info["kd"],
+                 "%.2f); the rope's passes round the cleat: %s", info["kp"], info["kd"],
                  res["messages"][-1][1] / 1e9 - job["t0_ns"] / 1e9, info["wall_s"], info["rtf"],
-                 info["horn_wrap_deg"])
-    ctx.metrics({"cleat": {k: info[k] for k in ("kp", "kd", "wall_s", "rtf", "horn_wrap_deg",
+                 " ".join(info["cleat_passes"]))
+    ctx.metrics({"cleat": {k: info[k] for k in ("kp", "kd", "wall_s", "rtf", "cleat_passes",
                                                 "activated_at_s")}})
 
 

@@ -89,16 +89,22 @@ class Scene:
     # the hand's orientation, held by the motion controller: pointing forward (tool z = world
     # x), pitched down by this angle about the world y axis (0 = level)
     hand_pitch_deg: float = 0.0
-    # boat cleat (4.5.2), on a vertical board facing the robot: its two horns are modelled as
-    # pegs normal to the board, one above the other, each with a flat head wider than the rope
-    # (a horn's overhang) that keeps the rope on it
+    # boat cleat (4.5.2), a horn cleat on a vertical board facing the robot: a round bar (its
+    # two ends are the horns) held off the board by a stem at its middle. The rope's turns go
+    # round the stem, behind the horns (between them and the board); the eight's crossings lie
+    # over the bar's face (docs/dlo.md)
     board_x: float = 0.80                     # the board's front face (world x)
-    cleat_centre: tuple[float, float] = (0.0, 0.35)   # (y, z) of the cleat's middle
-    cleat_horn_span: float = 0.30             # centre to centre, vertical
-    cleat_horn_radius: float = 0.012
-    cleat_horn_length: float = 0.15           # how far a horn stands off the board
-    cleat_head_radius: float = 0.04
-    cleat_head_thickness: float = 0.01
+    cleat_centre: tuple[float, float] = (0.0, 0.22)   # (y, z) of the cleat's middle
+    cleat_length: float = 0.44                # the bar, tip to tip (vertical)
+    cleat_bar_radius: float = 0.02
+    cleat_gap: float = 0.08                   # from the board to the bar's back
+    cleat_stem_height: float = 0.12           # the stem's extent along the bar
+    cleat_stem_width: float = 0.04
+
+    @property
+    def cleat_bar_x(self) -> float:
+        """World x of the bar's axis."""
+        return self.board_x - self.cleat_gap - self.cleat_bar_radius
 
     @property
     def hand_rot(self) -> np.ndarray:
@@ -311,19 +317,15 @@ class DLOTestbed:
             self.env.append(self._static_box((0.01, 0.1, 0.1), base + np.array([0.01, 0, 0])))
         elif s.kind == "cleat":
             y, zc = s.cleat_centre
-            half = s.cleat_horn_span / 2 + 0.15
-            self.env.append(self._static_box((0.01, 0.3, half), (s.board_x + 0.01, y, zc)))
-            qx = p.getQuaternionFromEuler([0.0, math.pi / 2, 0.0])   # cylinder axis along x
-            for z in (zc - s.cleat_horn_span / 2, zc + s.cleat_horn_span / 2):
-                horn = p.createCollisionShape(p.GEOM_CYLINDER, radius=s.cleat_horn_radius,
-                                              height=s.cleat_horn_length, **pc)
-                self.env.append(p.createMultiBody(0.0, horn, -1, [
-                    s.board_x - s.cleat_horn_length / 2, y, z], qx, **pc))
-                head = p.createCollisionShape(p.GEOM_CYLINDER, radius=s.cleat_head_radius,
-                                              height=s.cleat_head_thickness, **pc)
-                self.env.append(p.createMultiBody(0.0, head, -1, [
-                    s.board_x - s.cleat_horn_length - s.cleat_head_thickness / 2, y, z], qx,
-                    **pc))
+            self.env.append(self._static_box((0.01, 0.4, s.cleat_length / 2 + 0.25),
+                                             (s.board_x + 0.01, y, zc)))
+            depth = s.board_x - s.cleat_bar_x                      # board to the bar's axis
+            self.env.append(self._static_box(
+                (depth / 2, s.cleat_stem_width / 2, s.cleat_stem_height / 2),
+                (s.board_x - depth / 2, y, zc)))
+            bar = p.createCollisionShape(p.GEOM_CYLINDER, radius=s.cleat_bar_radius,
+                                         height=s.cleat_length, **pc)   # axis along z
+            self.env.append(p.createMultiBody(0.0, bar, -1, [s.cleat_bar_x, y, zc], **pc))
         else:
             raise ValueError(f"scene kind {s.kind!r}: expected 'post' or 'cleat'")
         for b in self.env:

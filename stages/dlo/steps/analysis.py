@@ -94,7 +94,7 @@ def cleat_summary(run: dict) -> dict:
     out = {"f_star_n": f_star, "duration_s": float(run["t"][-1]),
            "phase_bounds_s": [[e[0], e[1], e[2]] for e in run["events"]],
            "kp": float(run["meta"].get("kp", "nan")), "kd": float(run["meta"].get("kd", "nan")),
-           "horn_wrap_deg": json_list(run["meta"].get("horn_wrap_deg", "[]")),
+           "cleat_passes": json_list(run["meta"].get("cleat_passes", "[]")),
            "activated_at_s": float(run["meta"].get("activated_at_s", "nan"))}
     for i, name in enumerate(run["phases"]):
         m = (run["phase"] == i) & run["active"]
@@ -109,6 +109,16 @@ def cleat_summary(run: dict) -> dict:
 def _rate(run: dict) -> float:
     """The run's control rate (Hz), from its metadata."""
     return float(run["meta"].get("control_hz", 500))
+
+
+def _json_dict(text: str) -> dict:
+    import json
+
+    try:
+        out = json.loads(text)
+    except (ValueError, TypeError):
+        return {}
+    return out if isinstance(out, dict) else {}
 
 
 def json_list(text: str) -> list:
@@ -136,7 +146,13 @@ def analysis(ctx) -> None:
 
     import numpy as np
 
-    from stages.dlo.analysis import horn_wraps, is_figure_eight, near_limits, offset_angle_deg
+    from stages.dlo.analysis import (
+        cleat_passes,
+        hitch_part,
+        is_figure_eight,
+        near_limits,
+        offset_angle_deg,
+    )
     from stages.dlo.logs import read_joint_states, read_run
     from stages.logs.reader import LogError
     from stages.robot.wam import LIMITS
@@ -214,22 +230,26 @@ def analysis(ctx) -> None:
     series["cleat/phase"] = crun["phase"][::step].astype(np.float64)
     series["cleat/active"] = crun["active"][::step].astype(np.float64)
     # where the rope lies at the end of each phase (simulated runs log its centreline)
-    horns = {k: json_list(crun["meta"].get(k, "[]")) for k in ("horns_yz", "horn_x_range")}
-    horns["horn_reach_m"] = float(crun["meta"].get("horn_reach_m", "nan"))
+    geo = _json_dict(crun["meta"].get("cleat_geometry", "{}"))
     ends = {e[1]: e[0] for e in crun["events"] if e[2] == "end"}
     shapes = crun["shapes"]
-    if shapes and len(horns["horns_yz"]) == 2:
-        series["cleat/horns_yz"] = np.asarray(horns["horns_yz"], np.float64)
-        cleat["horn_wrap_after_deg"] = {}
+    if shapes and geo:
+        series["cleat/geometry"] = np.array([geo["centre_yz"][0], geo["centre_yz"][1],
+                                             geo["bar_radius"], geo["length"],
+                                             geo["stem_height"], geo["stem_width"],
+                                             geo["bar_x"]], np.float64)
+        cleat["passes_after"] = {}
         for ph in crun["phases"]:
             if ph not in ends:
                 continue
-            _, pts = min(shapes, key=lambda s: abs(s[0] - ends[ph]))
+            t_end, pts = min(shapes, key=lambda s: abs(s[0] - ends[ph]))
+            grasp = crun["grasp_position"][int(np.argmin(np.abs(crun["t"] - t_end)))]
+            pts = hitch_part(pts, grasp)
             series[f"cleat/shape/{ph}"] = np.asarray(pts, np.float64)
-            cleat["horn_wrap_after_deg"][ph] = horn_wraps(pts, horns)
+            cleat["passes_after"][ph] = cleat_passes(pts, geo)
         # the outcome, from the log (the run's metadata says the same, as recorded)
-        cleat["horn_wrap_deg"] = cleat["horn_wrap_after_deg"].get(crun["phases"][-1], [])
-        cleat["figure_eight"] = is_figure_eight(cleat["horn_wrap_deg"])
+        cleat["cleat_passes"] = cleat["passes_after"].get(crun["phases"][-1], [])
+        cleat["figure_eight"] = is_figure_eight(cleat["cleat_passes"])
     # how close the arm came to its joint limits, per run (a joint on its limit sends every
     # limit impulse to the wrist sensor, and its motion is not the controller's)
     margin = math.radians(a["limit_margin_deg"])

@@ -32,14 +32,16 @@ def gain_trial(ctx) -> None:
     robot = robot_config({**ctx.params.table("dlo.robot"), **ctx.params.table("wam")})
     scene = Scene(kind="cleat", hand_pitch_deg=float(cleat["hand_pitch_deg"]))
     seed = ctx.seed("cleat")
-    demo = demonstration(scene, cleat, np.random.default_rng(seed), hz=robot.control_hz)
-    log = run_cleat(dlo_from(ctx.params, "rope"), robot, scene, cleat, demo, seed)
+    rope = dlo_from(ctx.params, "rope")
+    demo = demonstration(scene, cleat, rope.sim_radius, np.random.default_rng(seed),
+                         hz=robot.control_hz)
+    log = run_cleat(rope, robot, scene, cleat, demo, seed)
     a = log.array()
     mag = np.linalg.norm(a[:, 1:4], axis=1)
     phase = np.array([r[1] for r in log.rows])
     active = np.array([r[2] for r in log.rows])
     out = {"kp": g["kp"], "kd": g["kd"], "gamma_1": g["gamma_1"],
-           "horn_wrap_deg": log.info["horn_wrap_deg"],
+           "cleat_passes": log.info["cleat_passes"],
            "figure_eight": log.info["figure_eight"]}
     errs = []
     for i, name in enumerate(CLEAT_PHASES):
