@@ -206,6 +206,25 @@ def test_hitch_part_ends_at_the_grasp_point():
     assert len(part) == 41
 
 
+def test_a_taut_rope_round_a_square_by_hand():
+    """wrapped_length and taut_turn on a 2 x 2 square about the origin, the rope tied off at
+    (-3, -1) on the extension of its bottom edge and wrapping it counterclockwise."""
+    from stages.dlo.sim.cleat_task import taut_turn, wrapped_length
+
+    sq = np.array([[-1.0, -1.0], [1.0, -1.0], [1.0, 1.0], [-1.0, 1.0]])
+    a = np.array([-3.0, -1.0])
+    assert wrapped_length(a, sq, np.array([-3.0, -4.0])) == pytest.approx(3.0)   # no wrap
+    # along the bottom edge to (1, -1), then straight up to the hand
+    assert wrapped_length(a, sq, np.array([3.0, 1.0])) == pytest.approx(4.0 + 2.0 * math.sqrt(2))
+    # along the bottom, up the right side, then to the hand above
+    assert wrapped_length(a, sq, np.array([0.0, 3.0])) == pytest.approx(6.0 + math.sqrt(5))
+    # where a rope of 6 + sqrt(5) is taut straight above the square: (0, 3)
+    (p,) = taut_turn(a, sq, 6.0 + math.sqrt(5), math.pi / 2, math.pi / 2, n=1)
+    assert p == pytest.approx([0.0, 3.0], abs=1e-9)
+    with pytest.raises(ValueError, match="too short"):
+        taut_turn(a, sq, 5.0, math.pi / 2, math.pi / 2, n=1)
+
+
 # --- 4.4.3 in consistent units: per-joint couplings from the WAM's Jacobian -------------------
 
 def _fd_displacement(q, tool, d, i, h=1e-6):

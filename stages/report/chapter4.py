@@ -171,7 +171,13 @@ def chapter4(ctx, rep: Report, pub: dict, out: Path) -> None:
         else:
             ours = "not run: FVT never active in this phase"
         tc.add(ph, ours, f"{pm[0]:.2f} +- {pm[1]:.2f}",
-               f"FVT active {cleat.get(ph + '_active_s', 0.0):.1f} s")
+               f"FVT active {cleat.get(ph + '_active_s', 0.0):.1f} of "
+               f"{cleat.get(ph + '_duration_s', float('nan')):.1f} s; largest force "
+               f"{cleat.get(ph + '_peak_n', float('nan')):.1f} N")
+    ff = [p for p in ("phase2", "phase3") if p + "_peak_n" in cleat]
+    if ff:
+        tc.add("phases 2 and 3 (feedforward only)", "", "",
+               "largest force " + ", ".join(f"{cleat[p + '_peak_n']:.1f} N ({p})" for p in ff))
     if "figure_eight" not in cleat:
         ours, reading = "not measured", ("the log has no DLO shape (simulated runs log "
                                          "/sim/dlo/shape; a real robot would need a camera)")

@@ -97,7 +97,11 @@ def cleat_summary(run: dict) -> dict:
            "cleat_passes": json_list(run["meta"].get("cleat_passes", "[]")),
            "activated_at_s": float(run["meta"].get("activated_at_s", "nan"))}
     for i, name in enumerate(run["phases"]):
-        m = (run["phase"] == i) & run["active"]
+        in_phase = run["phase"] == i
+        if in_phase.any():
+            out[f"{name}_duration_s"] = float(in_phase.sum()) / _rate(run)
+            out[f"{name}_peak_n"] = float(mag[in_phase].max())
+        m = in_phase & run["active"]
         if m.any():
             e = mag[m] - f_star
             out[f"{name}_force_error_mean_n"] = float(e.mean())
