@@ -176,8 +176,9 @@ def chapter4(ctx, rep: Report, pub: dict, out: Path) -> None:
                f"{cleat.get(ph + '_peak_n', float('nan')):.1f} N")
     ff = [p for p in ("phase2", "phase3") if p + "_peak_n" in cleat]
     if ff:
-        tc.add("phases 2 and 3 (feedforward only)", "", "",
-               "largest force " + ", ".join(f"{cleat[p + '_peak_n']:.1f} N ({p})" for p in ff))
+        tc.add(" and ".join(ff) + ": largest force (feedforward only)",
+               " / ".join(f"{cleat[p + '_peak_n']:.1f} N" for p in ff), "not reported",
+               "FVT is off there (4.5.2): nothing regulates the tension")
     if "figure_eight" not in cleat:
         ours, reading = "not measured", ("the log has no DLO shape (simulated runs log "
                                          "/sim/dlo/shape; a real robot would need a camera)")
@@ -306,6 +307,6 @@ def chapter4(ctx, rep: Report, pub: dict, out: Path) -> None:
                              out / "figures" / "cleat_rope.png")
         body.append(("figure", "cleat_rope.png", "The simulated rope from its tie-off (o) to the "
                      "hand (x) at the end of each cleat phase, seen from the robot (light grey: "
-                     "the bar, its ends the horns; dark: the stem behind it; dashed: where the "
+                     "the bar, its ends the horns; dark: the stem behind it; orange: where the "
                      "rope lies behind the bar): the simulator's ground truth, logged on "
                      "/sim/dlo/shape."))

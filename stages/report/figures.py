@@ -255,8 +255,8 @@ def cleat_phases(t: np.ndarray, f: np.ndarray, bounds: list[float], f_star: floa
 def cleat_shapes(shapes: dict[str, np.ndarray], geometry: np.ndarray, passes: dict,
                  path: Path) -> Path:
     """The rope's centreline (tie-off to hand) at the end of each cleat phase, seen from the
-    robot (world +y to the left): the bar and the stem as rectangles, the rope solid where it
-    lies in front of the bar's axis and dashed behind it. ``geometry``: the cleat's centre
+    robot (world +y to the left): the bar and the stem as rectangles, the rope blue where it
+    lies in front of the bar's axis and orange behind it. ``geometry``: the cleat's centre
     (y, z), bar radius, length, stem height and width, and the bar's axis x."""
     plt = _plt()
     yc, zc, rb, length, stem_h, stem_w, bar_x = (float(v) for v in geometry)
@@ -267,10 +267,18 @@ def cleat_shapes(shapes: dict[str, np.ndarray], geometry: np.ndarray, passes: di
         ax.add_patch(plt.Rectangle((-yc - rb, zc - length / 2), 2 * rb, length, color="0.8"))
         ax.add_patch(plt.Rectangle((-yc - stem_w / 2, zc - stem_h / 2), stem_w, stem_h,
                                    color="0.45"))
-        behind = pts[:, 0] > bar_x
-        for k in range(len(pts) - 1):
-            ax.plot(-pts[k:k + 2, 1], pts[k:k + 2, 2], "b" + ("--" if behind[k] and behind[k + 1]
-                                                             else "-"), lw=1.2)
+        back = pts[:, 0] > bar_x
+
+        def grown(m: np.ndarray) -> np.ndarray:      # with its neighbours: no gap at a change
+            g = m.copy()
+            g[:-1] |= m[1:]
+            g[1:] |= m[:-1]
+            return g
+
+        behind = np.where(grown(back), pts[:, 2], np.nan)
+        front = np.where(grown(~back), pts[:, 2], np.nan)
+        ax.plot(-pts[:, 1], front, "-", color="tab:blue", lw=1.4)
+        ax.plot(-pts[:, 1], behind, "-", color="tab:orange", lw=1.4)
         ax.plot(-pts[0, 1], pts[0, 2], "ko", ms=3)
         ax.plot(-pts[-1, 1], pts[-1, 2], "rx", ms=5)
         seq = passes.get(name, [])
