@@ -206,6 +206,18 @@ def test_hitch_part_ends_at_the_grasp_point():
     assert len(part) == 41
 
 
+def test_bar_clearance_of_points_by_hand():
+    from stages.dlo.sim.cleat_task import bar_clearance
+
+    xb, (yc, zc), half = CLEAT["bar_x"], CLEAT["centre_yz"], CLEAT["length"] / 2
+    assert bar_clearance(np.array([[xb - 0.05, yc, zc]]), CLEAT) == pytest.approx(0.03)
+    assert bar_clearance(np.array([[xb, yc, zc + half + 0.1]]), CLEAT) == pytest.approx(0.1)
+    beyond = np.array([[xb + 0.05, yc, zc - half - 0.04]])          # past the tip and aside
+    assert bar_clearance(beyond, CLEAT) == pytest.approx(0.05)
+    both = np.concatenate([beyond, np.array([[xb, yc + 0.03, zc]])])
+    assert bar_clearance(both, CLEAT) == pytest.approx(0.01)
+
+
 def test_a_taut_rope_round_a_square_by_hand():
     """wrapped_length and taut_turn on a 2 x 2 square about the origin, the rope tied off at
     (-3, -1) on the extension of its bottom edge and wrapping it counterclockwise."""
