@@ -206,6 +206,23 @@ def test_hitch_part_ends_at_the_grasp_point():
     assert len(part) == 41
 
 
+def test_a_rope_too_short_for_the_turn_is_refused_by_name():
+    """dlo.cleat.rope_to_hand shorter than the turn round the stem needs: a clear error naming
+    the param, before any simulation."""
+    import tomllib
+    from pathlib import Path
+
+    from stages.dlo.sim.cleat_task import cleat_paths
+    from stages.dlo.sim.testbed import Scene
+
+    params = tomllib.loads((Path(__file__).parents[1] / "params.toml").read_text())
+    cleat = dict(params["dlo"]["cleat"])
+    assert set(cleat_paths(Scene(kind="cleat"), cleat, 0.016)) == {"phase1", "phase3", "phase4"}
+    cleat["rope_to_hand"] = 0.25
+    with pytest.raises(ValueError, match="rope_to_hand too short"):
+        cleat_paths(Scene(kind="cleat"), cleat, 0.016)
+
+
 def test_bar_clearance_of_points_by_hand():
     from stages.dlo.sim.cleat_task import bar_clearance
 
