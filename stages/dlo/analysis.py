@@ -9,6 +9,7 @@ f0 + 0.95 (f* - f0), f0 being the magnitude at the onset. Wraps around the cleat
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -68,19 +69,13 @@ def cleat_passes(points: np.ndarray, cleat: dict) -> list[str]:
     cls[band & (pts[:, 0] > xb + rb) & (z > stem) & (z < half)] = "T"
     cls[band & (pts[:, 0] > xb + rb) & (z < -stem) & (z > -half)] = "B"
     cls[band & (pts[:, 0] < xb - rb) & (np.abs(z) < half)] = "F"
-    out = []
-    i = 0
-    while i < len(pts):
-        if not cls[i]:
-            i += 1
-            continue
-        j = i
-        while j + 1 < len(pts) and cls[j + 1] == cls[i]:
-            j += 1
-        before, after = y[max(i - 1, 0)], y[min(j + 1, len(pts) - 1)]
-        sense = "+" if after > before else "-"
-        out.append(f"{cls[i]}{sense}")
-        i = j + 1
+    out, i = [], 0
+    for c, run in itertools.groupby(cls):
+        j = i + len(list(run))                 # this run is points i .. j - 1
+        if c:
+            before, after = y[max(i - 1, 0)], y[min(j, len(pts) - 1)]
+            out.append(c + ("+" if after > before else "-"))
+        i = j
     return out
 
 

@@ -303,7 +303,7 @@ def chapter4(ctx, rep: Report, pub: dict, out: Path) -> None:
                  "task's phases (red dotted: phase boundaries and FVT stage 1's start)."))
     shapes = {k.split("/")[-1]: fig[k] for k in fig.files if k.startswith("cleat/shape/")}
     if shapes:
-        figures.cleat_shapes(shapes, fig["cleat/geometry"], cleat.get("passes_after", {}),
+        figures.cleat_shapes(shapes, cleat["geometry"], cleat.get("passes_after", {}),
                              out / "figures" / "cleat_rope.png")
         body.append(("figure", "cleat_rope.png", "The simulated rope from its tie-off (o) to the "
                      "hand (x) at the end of each cleat phase, seen from the robot (light grey: "

@@ -252,14 +252,16 @@ def cleat_phases(t: np.ndarray, f: np.ndarray, bounds: list[float], f_star: floa
     return _save(fig, path)
 
 
-def cleat_shapes(shapes: dict[str, np.ndarray], geometry: np.ndarray, passes: dict,
+def cleat_shapes(shapes: dict[str, np.ndarray], geometry: dict, passes: dict,
                  path: Path) -> Path:
     """The rope's centreline (tie-off to hand) at the end of each cleat phase, seen from the
     robot (world +y to the left): the bar and the stem as rectangles, the rope blue where it
-    lies in front of the bar's axis and orange behind it. ``geometry``: the cleat's centre
-    (y, z), bar radius, length, stem height and width, and the bar's axis x."""
+    lies in front of the bar's axis and orange behind it. ``geometry``: the run's
+    ``cleat_geometry`` record (docs/raw-logs.md)."""
     plt = _plt()
-    yc, zc, rb, length, stem_h, stem_w, bar_x = (float(v) for v in geometry)
+    yc, zc = geometry["centre_yz"]
+    rb, length, bar_x = geometry["bar_radius"], geometry["length"], geometry["bar_x"]
+    stem_h, stem_w = geometry["stem_height"], geometry["stem_width"]
     names = sorted(shapes)
     fig, axes = plt.subplots(1, len(names), figsize=(2.4 * len(names), 3.4), squeeze=False)
     for ax, name in zip(axes[0], names, strict=True):

@@ -94,7 +94,7 @@ def cleat_summary(run: dict) -> dict:
     out = {"f_star_n": f_star, "duration_s": float(run["t"][-1]),
            "phase_bounds_s": [[e[0], e[1], e[2]] for e in run["events"]],
            "kp": float(run["meta"].get("kp", "nan")), "kd": float(run["meta"].get("kd", "nan")),
-           "cleat_passes": json_list(run["meta"].get("cleat_passes", "[]")),
+           "cleat_passes": json_value(run["meta"].get("cleat_passes", "[]")),
            "activated_at_s": float(run["meta"].get("activated_at_s", "nan"))}
     for i, name in enumerate(run["phases"]):
         in_phase = run["phase"] == i
@@ -115,23 +115,15 @@ def _rate(run: dict) -> float:
     return float(run["meta"].get("control_hz", 500))
 
 
-def _json_dict(text: str) -> dict:
+def json_value(text: str, kind: type = list):
+    """A JSON metadata field as ``kind`` (list or dict); empty when it is missing or not one."""
     import json
 
     try:
         out = json.loads(text)
     except (ValueError, TypeError):
-        return {}
-    return out if isinstance(out, dict) else {}
-
-
-def json_list(text: str) -> list:
-    import json
-
-    try:
-        return list(json.loads(text))
-    except (ValueError, TypeError):
-        return []
+        return kind()
+    return out if isinstance(out, kind) else kind()
 
 
 def expected_runs(controllers: list[str], dlos: list[str]) -> list[str]:
@@ -234,14 +226,11 @@ def analysis(ctx) -> None:
     series["cleat/phase"] = crun["phase"][::step].astype(np.float64)
     series["cleat/active"] = crun["active"][::step].astype(np.float64)
     # where the rope lies at the end of each phase (simulated runs log its centreline)
-    geo = _json_dict(crun["meta"].get("cleat_geometry", "{}"))
+    geo = json_value(crun["meta"].get("cleat_geometry", "{}"), dict)
     ends = {e[1]: e[0] for e in crun["events"] if e[2] == "end"}
     shapes = crun["shapes"]
     if shapes and geo:
-        series["cleat/geometry"] = np.array([geo["centre_yz"][0], geo["centre_yz"][1],
-                                             geo["bar_radius"], geo["length"],
-                                             geo["stem_height"], geo["stem_width"],
-                                             geo["bar_x"]], np.float64)
+        cleat["geometry"] = geo
         cleat["passes_after"] = {}
         for ph in crun["phases"]:
             if ph not in ends:
