@@ -183,6 +183,19 @@ def tiny_ch3(tmp_path_factory) -> Workspace:
     return ws
 
 
+@pytest.fixture(scope="session")
+def lab_bags(tiny_ch3, tmp_path_factory):
+    """tiny_ch3's two sessions re-recorded as a lab's ROS 1 bags, and their mapping."""
+    import ingest_fixtures as fx
+
+    d = tmp_path_factory.mktemp("lab_bags")
+    for s in (1, 2):
+        fx.ros1_from_session(tiny_ch3.root / f"data_raw/tactile/ch3/session-0{s}.mcap",
+                             d / f"lab-{s}.bag")
+    (d / "ros1.toml").write_text(fx.ROS1_MAPPING)
+    return d
+
+
 CHECKPOINT = SHARED / "reference" / "icra19"
 
 

@@ -261,6 +261,7 @@ pdc = "pdc"
 topic = "/lab/nano17"
 force = "wrench.force"
 torque = "wrench.torque"
+sign = "applied"
 
 [trials]
 from = "events"
@@ -360,14 +361,19 @@ class Presses:
     contacts: list[tuple[int, int, str]]  # (first frame, last frame, finger)
 
 
-def presses(fingers: list[str], n_contacts: int, seed: int, checkpoint: Path,
-            sign: float = -1.0) -> Presses:
+def presses(fingers: list[str], n_contacts: int, seed: int, checkpoint: Path | None,
+            sign: float = -1.0, estimate=None) -> Presses:
+    """``estimate(tared, tared_pdc)``: the network (default: the checkpoint's)."""
     from scipy.spatial.transform import Rotation
 
-    from stages.tactile.force_net import build_model, estimate_forces, read_checkpoint
-
     rng = np.random.default_rng(seed)
-    model = build_model(read_checkpoint(checkpoint))
+    if estimate is None:
+        from stages.tactile.force_net import build_model, estimate_forces, read_checkpoint
+
+        model = build_model(read_checkpoint(checkpoint))
+
+        def estimate(tared, pdc):
+            return estimate_forces(model, tared.astype(np.float32), pdc)
     rot = Rotation.from_euler("zyx", [35.0, -20.0, 50.0], degrees=True).as_matrix()
     rest = {f: rng.uniform(2200, 3200, 19).round() for f in fingers}
     pdc0 = {f: float(rng.uniform(1800, 2200)) for f in fingers}
@@ -381,13 +387,14 @@ def presses(fingers: list[str], n_contacts: int, seed: int, checkpoint: Path,
         f = fingers[k % len(fingers)]
         a = gap + k * (press + gap)
         shape = np.sin(np.linspace(0, np.pi, press))           # press and release
-        pattern = rng.uniform(0.2, 1.0, 19) * (rng.uniform(0, 1, 19) < 0.6)
-        delta = -np.outer(shape, pattern) * rng.uniform(500, 900)
+        # the press rolls from one pattern to another: its direction changes as a hand's does
+        pa, pb = rng.uniform(0.2, 1.0, (2, 19)) * (rng.uniform(0, 1, (2, 19)) < 0.6)
+        w = np.linspace(0.0, 1.0, press)[:, None]
+        delta = -shape[:, None] * ((1 - w) * pa + w * pb) * rng.uniform(500, 900)
         el[f][a:a + press] = (rest[f] + delta).round()
         pdc[f][a:a + press] = pdc0[f] + (shape * rng.uniform(150, 300)).round()
         tared = el[f][a:a + press] - rest[f]
-        force_bt[a:a + press] = estimate_forces(model, tared.astype(np.float32),
-                                                pdc[f][a:a + press] - pdc0[f])
+        force_bt[a:a + press] = estimate(tared, pdc[f][a:a + press] - pdc0[f])
         contacts.append((a, a + press - 1, f))
     bias = np.array([0.4, -0.3, 1.1])
     force = sign * force_bt @ rot + bias      # rot.T @ f per row, then the sensor's bias
@@ -535,3 +542,148 @@ def drop_definition(bag: Path, msgtype: str) -> None:
     with sqlite3.connect(db) as c:
         c.execute("DELETE FROM message_definitions WHERE topic_type = ?", (msgtype,))
         c.execute("UPDATE topics SET type_description_hash = '' WHERE type = ?", (msgtype,))
+
+
+# --- presses with the warts of real lab data ----------------------------------------------------
+
+
+@dataclass
+class WartyPresses:
+    """One finger pressed by hand on a force sensor, as labs export it (tests/test_presses.py):
+    text tables with no header, no time column (100 Hz stated) and no PDC, the force in its own
+    file with the same rows, a separate no-contact recording; the fingertip never leaves the
+    sensor (one long contact, no rest before it). The reference is the network's force on the
+    truly tared frames, seen through ``rotation`` and ``sign`` plus the sensor's noise."""
+
+    electrodes: np.ndarray              # (n, 19) raw counts
+    force: np.ndarray                   # (n, 3) as the sensor reports it
+    no_contact: np.ndarray              # (m, 19) raw counts
+    baseline: np.ndarray                # (19,) the true no-contact level
+    net_force: np.ndarray               # (n, 3) the network's force on the true tare
+    rotation: np.ndarray
+    sign: float                         # -1: the sensor reports the reaction
+
+
+def ar1_noise(rng, shape: tuple, std: float = 5.0, rho: float = 0.5) -> np.ndarray:
+    """Rest noise as a real BioTac's (docs/biotac.md section 3: about 5 counts, lag-1
+    autocorrelation about 0.5)."""
+    e = rng.normal(scale=std * np.sqrt(1 - rho ** 2), size=shape)
+    out = np.empty(shape)
+    out[0] = rng.normal(scale=std, size=shape[1:])
+    for i in range(1, shape[0]):
+        out[i] = rho * out[i - 1] + e[i]
+    return out
+
+
+def linear_net(seed: int = 11):
+    """A stand-in for the force network where no checkpoint is at hand: a fixed linear map
+    from tared electrodes to a force of a few newtons."""
+    w = np.random.default_rng(seed).normal(size=(19, 3)) * 0.004
+
+    def estimate(tared: np.ndarray, _pdc=None) -> np.ndarray:
+        return np.asarray(tared, float) @ w
+
+    return estimate
+
+
+def checkpoint_net(checkpoint: Path):
+    from stages.tactile.force_net import build_model, estimate_forces, read_checkpoint
+
+    model = build_model(read_checkpoint(checkpoint))
+    return lambda tared, _pdc=None: estimate_forces(model, np.asarray(tared, np.float32))
+
+
+def warty_presses(estimate, seed: int = 5, presses: int = 12, press_frames: int = 150,
+                  sign: float = -1.0, no_contact_rows: int = 400,
+                  min_force_n: float = 0.6) -> WartyPresses:
+    from scipy.spatial.transform import Rotation
+
+    rng = np.random.default_rng(seed)
+    rot = Rotation.from_euler("zyx", [-40.0, 25.0, 70.0], degrees=True).as_matrix()
+    base = rng.uniform(2200, 3200, 19).round()
+    n = presses * press_frames
+    # electrode patterns the network reads as a press of a newton or more even when light
+    cand = rng.uniform(0.2, 1.0, (40 * presses, 19)) * (rng.uniform(0, 1, (40 * presses, 19))
+                                                        < 0.6)
+    strong = np.linalg.norm(estimate(-250.0 * cand), axis=1) > 1.0
+    pats = cand[strong][: presses + 1]
+    assert len(pats) == presses + 1, "warty_presses: too few strong electrode patterns"
+    peak = rng.uniform(500, 900, presses)
+    i = np.arange(n)
+    k, u = i // press_frames, (i % press_frames) / press_frames
+    w = 0.5 - 0.5 * np.cos(np.pi * u)          # one press's pattern flows into the next
+    pat = (1 - w)[:, None] * pats[k] + w[:, None] * pats[k + 1]
+    noise = ar1_noise(rng, (n, 19))
+    for floor in np.arange(250.0, 700.0, 25.0):  # never at rest: the force stays above min
+        amp = floor + (peak[k] - floor) * np.sin(np.pi * u) ** 2
+        raw = np.rint(base - pat * amp[:, None] + noise)
+        f_bt = estimate(raw - base)
+        if np.linalg.norm(f_bt, axis=1).min() > min_force_n:
+            break
+    else:
+        raise AssertionError("warty_presses: no floor keeps the force above min_force_n")
+    force = sign * f_bt @ rot + rng.normal(scale=0.02, size=(n, 3))
+    nc = np.rint(base + ar1_noise(rng, (no_contact_rows, 19)))
+    return WartyPresses(raw, force, nc, base, f_bt, rot, sign)
+
+
+def write_warty(p: WartyPresses, folder: Path, *, dropout_rows: tuple[int, int] | None = (100,
+                163), spike_row: int | None = 700, recording_dropout: tuple[int, int] | None =
+                (400, 405), no_contact: np.ndarray | None = None,
+                electrodes: np.ndarray | None = None, no_contact_spike: int | None = None
+                ) -> Path:
+    """The tables as a lab exports them: ``electrodes.txt`` (19 columns, no header),
+    ``force.txt`` (Fx Fy Fz, no header, the same rows), ``no_contact.txt``; a serial dropout of
+    zero rows with one 3,840-count spike among them in the no-contact file, another dropout and
+    one isolated spike in the recording."""
+    folder.mkdir(parents=True, exist_ok=True)
+    el = (p.electrodes if electrodes is None else electrodes).copy()
+    nc = (p.no_contact if no_contact is None else no_contact).copy()
+    if dropout_rows:
+        a, b = dropout_rows
+        nc[a:b] = 0
+        nc[(a + b) // 2, 4] = 3840
+    if recording_dropout:
+        a, b = recording_dropout
+        el[a:b] = 0
+    if spike_row is not None:
+        el[spike_row, 6] = min(el[spike_row, 6] + 1500, 4094)
+    if no_contact_spike is not None:
+        nc[no_contact_spike, 11] = min(nc[no_contact_spike, 11] + 1200, 4094)
+
+    def save(name: str, rows: np.ndarray, fmt: str) -> None:
+        with open(folder / name, "w") as fh:
+            for r in rows:
+                fh.write(" ".join(fmt.format(v) for v in r) + "\n")
+
+    save("electrodes.txt", el, "{:.0f}")
+    save("force.txt", p.force, "{:.6f}")
+    save("no_contact.txt", nc, "{:.0f}")
+    return folder
+
+
+WARTY_MAPPING = """kind = "table"
+experiment = "presses"
+source = "test lab: one finger pressed by hand on a force sensor"
+name = "{name}"
+header = false
+dropouts = "drop"
+
+[time]
+rate_hz = 100.0
+
+[[biotac]]
+name = "{name}"
+file = "electrodes.txt"
+electrodes = "1:19"
+baseline_file = "no_contact.txt"
+
+[wrench]
+file = "force.txt"
+force = [1, 2, 3]
+frame = "ft"
+sign = "{sign}"
+
+[trials]
+from = "force"
+"""

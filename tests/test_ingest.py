@@ -16,6 +16,7 @@ from conftest import SHARED, TINY_CH3, copy_workspace, project_workspace, requir
 
 from stages.ingest.cli import ingest
 from stages.ingest.mapping import IngestError, load_mapping
+from stages.tactile.steps.io import read_table
 
 CKPT = SHARED / "reference" / "icra19"
 CKPT_SET = ("--set", f'tactile.force_benchmark.checkpoint="{CKPT}"')
@@ -36,17 +37,6 @@ def press_data():
 def three_fingers():
     require_checkpoint()
     return fx.presses(["ff", "mf", "th"], 9, seed=2, checkpoint=CKPT)
-
-
-@pytest.fixture(scope="module")
-def lab_bags(tiny_ch3, tmp_path_factory):
-    """tiny_ch3's two sessions re-recorded as a lab's ROS 1 bags, and their mapping."""
-    d = tmp_path_factory.mktemp("lab_bags")
-    for s in (1, 2):
-        fx.ros1_from_session(tiny_ch3.root / f"data_raw/tactile/ch3/session-0{s}.mcap",
-                             d / f"lab-{s}.bag")
-    (d / "ros1.toml").write_text(fx.ROS1_MAPPING)
-    return d
 
 
 # --- item 4: a lab's perturbation sessions go through the stages unchanged ---------------------
@@ -72,15 +62,24 @@ def ingest_sessions(tiny_ch3, tmp_path: Path, write, mapping: str, target: str,
     args = ("--profile", "paper", *TINY_CH3)
     ws.mfm("run", target, *args, timeout=600)
     sim.mfm("run", target, *args, timeout=600)
-    for f in TRIAL_FILES:
+    for f in TRIAL_FILES[1:]:
         assert ws.out("tactile.trials@ch3", f).read_bytes() == \
             sim.out("tactile.trials@ch3", f).read_bytes(), f
+    # the trials table too, but for the fields the lab's recording lacks (written as 0)
+    ours, theirs = (read_table(w.out("tactile.trials@ch3", "trials.parquet")) for w in (ws, sim))
+    assert set(theirs["absent_fields"]) == {""}
+    for k in theirs:
+        if k != "absent_fields":
+            assert np.array_equal(ours[k], theirs[k]), k
     return ws, sim, r
 
 
 def test_ros1_sessions_give_back_the_same_trials(tiny_ch3, tmp_path):
     ws, sim, r = ingest_sessions(tiny_ch3, tmp_path, fx.ros1_from_session, fx.ROS1_MAPPING,
                                  "tactile.labels@ch3", suffix=".bag")
+    # every field mapped: the same bytes, so the same keys downstream
+    assert ws.out("tactile.trials@ch3", "trials.parquet").read_bytes() == \
+        sim.out("tactile.trials@ch3", "trials.parquet").read_bytes()
     assert "session-01.mcap: " in r.stdout and "3 trials" in r.stdout
     ours, theirs = ws.lock()["stages"], sim.lock()["stages"]
     # the same trials make the same keys downstream: every later stage is the same computation
@@ -150,8 +149,8 @@ def check_presses(result: dict, p: fx.Presses, name: str) -> None:
         assert c["median_deg"] < 0.2 and c["p90_deg"] < 0.5
         assert abs(c["magnitude_ratio_median"] - 1) < 1e-3
         assert c["baseline_mean_direction_median_deg"] > c["median_deg"]
-        assert res["contacts_fit"] + res["contacts_test"] == sum(
-            f == finger for *_, f in p.contacts)
+        assert res["contacts"] == sum(f == finger for *_, f in p.contacts)
+        assert {t["tare"] for t in res["tares"]} == {"no-contact window"}
 
 
 @pytest.mark.parametrize("storage", ["mcap", "sqlite3"])
@@ -170,8 +169,9 @@ def test_ros2_presses_through_the_press_stage(press_data, tmp_path, storage):
     ((title, body),) = rep.sections
     assert title.startswith("Real presses")
     (t,) = [x[1] for x in body if x[0] == "table"]
-    assert [(r[0], r[1]) for r in t.rows] == [("ff", "as recorded"), ("ff", "flipped (better fit)"),
-                                              ("th", "as recorded"), ("th", "flipped (better fit)")]
+    used = "flipped (used, better fit)"    # the mapping states "applied", the data say reaction
+    assert [(r[0], r[1]) for r in t.rows] == [("ff", "as recorded"), ("ff", used),
+                                              ("th", "as recorded"), ("th", used)]
 
 
 def report_of(results: Path):

@@ -40,10 +40,11 @@ def convert(job: tuple[Path, Path, int, Path]) -> dict:
     src, mapping, session, out = job
     m = load_mapping(mapping)
     rec = read_bag(src, m) if m.kind == "bag" else read_tables(src, m)
-    check(rec, m)
+    warnings = check(rec, m)
     info = (write_session(rec, m, session, out) if m.experiment == "perturbation"
             else write_presses(rec, m, out))
-    return {**info, "warning_list": read_back(out, m)}
+    warnings += info.pop("warning_list", [])
+    return {**info, "warning_list": warnings, "trial_warnings": read_back(out, m)}
 
 
 def ingest(srcs: list[Path], mapping: Path, raw: Path, tmp_root: Path, dry_run: bool = False,
@@ -63,10 +64,10 @@ def ingest(srcs: list[Path], mapping: Path, raw: Path, tmp_root: Path, dry_run: 
         if not s.exists():
             raise IngestError(s, "does not exist")
     finals = outputs(m, srcs, raw)
-    for f in finals:
-        if f.exists():
-            raise IngestError(f, "exists already (raw data are never overwritten; move it away "
-                                 "or ingest under another session number / name)")
+    exists = [f for f in finals if f.exists()]
+    if exists and not dry_run:
+        raise IngestError(exists[0], "exists already (raw data are never overwritten; move it "
+                                     "away or ingest under another session number / name)")
     tmp_root.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix="ingest-", dir=tmp_root))
     jobs = [(src, mapping, m.first_session + k, tmp / final.name)
@@ -80,13 +81,17 @@ def ingest(srcs: list[Path], mapping: Path, raw: Path, tmp_root: Path, dry_run: 
         else:
             done = [convert(j) for j in jobs]
         for src, final, info in zip(srcs, finals, done, strict=True):
-            warnings = info.pop("warning_list")
-            for w in warnings:
+            general, trial = info.pop("warning_list"), info.pop("trial_warnings")
+            for w in general:
+                say(f"mfm ingest: warning: {w}")
+            for w in trial:
                 say(f"mfm ingest: warning: {src.name}: {w} (tactile.trials will fail or "
                     f"quarantine it, as tactile.trials.on_bad_trial says)")
+            warnings = general + trial
             rel = final.relative_to(raw.parent) if final.is_relative_to(raw.parent) else final
             results.append({"source": str(src), "output": str(rel), **info,
-                            "warnings": len(warnings)})
+                            "warnings": len(warnings), "warning_texts": warnings,
+                            "exists": final in exists})
         if not dry_run:
             commit([(j[3], final) for j, final in zip(jobs, finals, strict=True)])
     finally:
@@ -118,9 +123,12 @@ def main(argv: list[str]) -> int:
         return 2
     for r in res:
         what = (f"{r['trials']} trials" if "trials" in r else
-                f"{r['contacts']} contacts ({r['tared']} with a no-contact window)")
+                f"{r['contacts']} contact{'s' if r['contacts'] != 1 else ''} ({r['tared']} with "
+                f"a no-contact window)")
         print(f"{r['source']} -> {r['output']}: {r['frames']} frames, {what}"
-              + (f", {r['warnings']} warnings" if r["warnings"] else ""))
+              + (f", {r['warnings']} warnings" if r["warnings"] else "")
+              + (" (exists already: without --dry-run this output would be refused, raw data "
+                 "are never overwritten)" if r["exists"] else ""))
     if args.dry_run:
         print("dry run: nothing written")
     return 0

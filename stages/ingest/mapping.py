@@ -56,7 +56,7 @@ class WrenchMap:
     topic: str | None = None
     file: str | None = None
     unit: str = "N"
-    sign: str = "applied"               # reports the force applied to it, or its reaction
+    sign: str | None = None             # required: "applied" (the force on it) or "reaction"
     frame: str = "ft_sensor"
     rotation: list = field(default_factory=lambda: [[1.0, 0, 0], [0, 1.0, 0], [0, 0, 1.0]])
     range_n: float | None = None        # |F| component at or beyond this: saturated
@@ -87,7 +87,9 @@ class TrialsMap:
     min_gap_s: float = 0.1
     tare_s: float = 0.2                 # the no-contact window before each contact
     guard_s: float = 0.05               # between that window and the contact
-    rest_s: float = 0.5                 # the recording's first seconds: no contact
+    rest_s: float | None = None         # a stated rest: the first seconds hold no contact
+    #                                     (checked; without it the force's level is the
+    #                                     sensor's own zero: recordings need not start at rest)
     sensor: str | None = None           # pdc: which sensor (default: the largest rise)
 
 
@@ -107,11 +109,15 @@ class Mapping:
     first_session: int = 1
     name: str | None = None             # presses: the output's name (default: the source's)
     delimiter: str | None = None        # tables: "," or None (any whitespace); default by suffix
-    header: bool = True                 # tables: the first row names the columns
+    header: bool | str = True           # tables: the first row names the columns; "auto":
+    #                                     each table by its first row (names or numbers)
     joint_topic: str | None = None      # bags: a sensor_msgs/JointState to carry along
     types: dict = field(default_factory=dict)  # "pkg/msg/Type" -> .msg file (relative to mapping)
     ignore_topics: list = field(default_factory=list)
     saturation: tuple[int, int] = (0, 4095)     # electrode/PDC counts at a rail: saturated
+    dropouts: str = "refuse"            # rows of zero electrodes (a serial dropout): or "drop"
+    spikes: str = "flag"                # isolated one-sample spikes: warn, or "drop" the rows
+    spike_counts: float = 500.0         # a spike: this far from both neighbours, which agree
 
 
 def _take(d: dict, cls, where: str, path: Path):
@@ -167,7 +173,21 @@ def load_mapping(path: str | Path) -> Mapping:
     _choice(path, "kind", m.kind, KINDS)
     _choice(path, "experiment", m.experiment, EXPERIMENTS)
     _choice(path, "trials.from", trials.source, TRIALS_FROM)
+    if wrench.sign is None:
+        raise IngestError(path, "[wrench]: missing key 'sign': state whether the sensor reports "
+                                "the force applied to it (sign = \"applied\") or its reaction "
+                                "(sign = \"reaction\"); drivers differ and the pipeline never "
+                                "guesses (docs/ingest.md)")
     _choice(path, "wrench.sign", wrench.sign, SIGNS)
+    if m.header not in (True, False, "auto"):
+        raise IngestError(path, f"header = {m.header!r}: expected true, false or \"auto\"")
+    _choice(path, "dropouts", m.dropouts, ("refuse", "drop"))
+    _choice(path, "spikes", m.spikes, ("flag", "drop"))
+    if not m.spike_counts > 0:
+        raise IngestError(path, f"spike_counts = {m.spike_counts}: expected > 0 (counts)")
+    if trials.rest_s is not None and not trials.rest_s > 0:
+        raise IngestError(path, f"trials.rest_s = {trials.rest_s}: expected > 0 seconds (or "
+                                f"leave it out: the force's level is then the sensor's zero)")
     _choice(path, "wrench.unit", wrench.unit, tuple(FORCE_UNITS))
     _choice(path, "time.unit", time.unit, tuple(TIME_UNITS))
     _choice(path, "trials.angle_unit", trials.angle_unit, ("rad", "deg"))

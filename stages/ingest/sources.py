@@ -30,6 +30,12 @@ class Stream:
     tac: np.ndarray | None = None
     pac: np.ndarray | None = None       # (n, 22)
     columns: dict = field(default_factory=dict)  # signal -> the column names (tables)
+    row: np.ndarray | None = None       # each frame's source row, once rows were dropped
+    header: bool = False                # tables: the file has a header row (row labels)
+
+    def source_row(self, i: int) -> int:
+        """The 0-based row (message) of the source that frame ``i`` came from."""
+        return int(self.row[i]) if self.row is not None else int(i)
 
 
 @dataclass
@@ -45,6 +51,8 @@ class Recording:
     baselines: dict[str, Stream] = field(default_factory=dict)
     files: list[Path] = field(default_factory=list)   # every file read (provenance)
     joints: list[tuple] = field(default_factory=list)  # (t_ns, names, position, velocity, effort)
+    cleaning: list[dict] = field(default_factory=list)  # dropout / spike rows per stream
+    wrench_header: bool = False         # tables: the force file has a header row
 
 
 # --- bags -------------------------------------------------------------------------------------
@@ -273,51 +281,72 @@ class Table:
     names: list[str]
     data: np.ndarray                    # (rows, columns) float64
     ns_time: np.ndarray | None = None   # the time column parsed exactly (time.unit = "ns")
+    header: bool = False                # its first row named the columns
 
 
 def read_table(path: Path, m: Mapping, cache: dict) -> Table:
-    """A numeric table with a header row of names (or numbered columns)."""
+    """A numeric table with a header row of names (or numbered columns), read line by line:
+    the memory held is the parsed numbers (8 bytes a cell), never the text, and the first bad
+    row stops the read there."""
     if path in cache:
         return cache[path]
     if not path.is_file():
         raise IngestError(path, "missing (named by the mapping)")
     delim = m.delimiter if m.delimiter is not None else ("," if path.suffix == ".csv" else None)
+    split = (lambda ln: ln.split(delim)) if delim else str.split
+    names: list[str] | None = None
+    ncol = tcol = None
+    data = ns = None
+    n = 0
+    header = m.header
     with open(path) as f:
-        lines = f.read().splitlines()
-    body = [ln for ln in lines if ln.strip() and not ln.lstrip().startswith("#")]
-    if not body:
-        raise IngestError(path, "empty table")
-    if m.header:
-        names = [c.strip().strip('"') for c in (body[0].split(delim) if delim else
-                                                body[0].split())]
-        body = body[1:]
-    else:
-        names = []
-    ncol = len(names) if names else len(body[0].split(delim) if delim else body[0].split())
-    data = np.empty((len(body), ncol))
-    # integer nanoseconds since an epoch (about 1.6e18) do not survive float64: parse exactly
-    tcol = (names.index(str(m.time.column)) if m.time.unit == "ns" and names
-            and str(m.time.column) in names else None)
-    ns = np.zeros(len(body), np.int64) if tcol is not None else None
-    for i, ln in enumerate(body):
-        cells = ln.split(delim) if delim else ln.split()
-        row = i + (2 if m.header else 1)
-        if len(cells) != ncol:
-            raise IngestError(path, f"row {row}: {len(cells)} columns, expected {ncol}")
-        try:
-            data[i] = [float(c) if c.strip() else np.nan for c in cells]
-        except ValueError:
-            bad = next(c for c in cells if c.strip() and not _is_float(c))
-            raise IngestError(path, f"row {row}: {bad.strip()!r} is not a number") from None
-        if ns is not None:
+        for ln in f:
+            if not ln.strip() or ln.lstrip().startswith("#"):
+                continue
+            if header == "auto":
+                header = not all(_is_float(c) for c in split(ln.rstrip("\r\n")))
+            if names is None and header:
+                names = [c.strip().strip('"') for c in split(ln.rstrip("\r\n"))]
+                if names and all(_is_float(c) for c in names):
+                    shown = ", ".join(names[:6]) + (" ..." if len(names) > 6 else "")
+                    raise IngestError(path, f"row 1 holds numbers ({shown}), not column names: "
+                                            f"a table without a header row needs header = "
+                                            f"false in the mapping (its columns are then "
+                                            f"numbered from 1, e.g. electrodes = \"1:19\")")
+                continue
+            cells = split(ln.rstrip("\r\n"))
+            if ncol is None:
+                names = names or []
+                ncol = len(names) if names else len(cells)
+                data = np.empty((1024, ncol))
+                # integer ns since an epoch (about 1.6e18) do not survive float64: parse exactly
+                tcol = (names.index(str(m.time.column)) if m.time.unit == "ns" and names
+                        and str(m.time.column) in names else None)
+                ns = np.zeros(1024, np.int64) if tcol is not None else None
+            row = n + (2 if header else 1)
+            if len(cells) != ncol:
+                raise IngestError(path, f"row {row}: {len(cells)} columns, expected {ncol}")
+            if n == len(data):
+                data = np.resize(data, (2 * n, ncol))
+                ns = np.resize(ns, 2 * n) if ns is not None else None
             try:
-                ns[i] = int(cells[tcol])
+                data[n] = [float(c) if c.strip() else np.nan for c in cells]
             except ValueError:
-                raise IngestError(path, f"row {row}: time {cells[tcol].strip()!r} is not whole "
-                                        f"nanoseconds (time.unit = \"ns\")") from None
+                bad = next(c for c in cells if c.strip() and not _is_float(c))
+                raise IngestError(path, f"row {row}: {bad.strip()!r} is not a number") from None
+            if ns is not None:
+                try:
+                    ns[n] = int(cells[tcol])
+                except ValueError:
+                    raise IngestError(path, f"row {row}: time {cells[tcol].strip()!r} is not "
+                                            f"whole nanoseconds (time.unit = \"ns\")") from None
+            n += 1
+    if data is None:
+        raise IngestError(path, "empty table")
     if not names:
         names = [str(k + 1) for k in range(ncol)]
-    t = Table(path, names, data, ns)
+    t = Table(path, names, data[:n].copy(), ns[:n].copy() if ns is not None else None,
+              header=bool(header))
     cache[path] = t
     return t
 
@@ -377,7 +406,7 @@ def _times(table: Table, m: Mapping, ref: tuple[Path, np.ndarray] | None,
         t = table.data[:, c]
         if not np.isfinite(t).all():
             r = int(np.argmax(~np.isfinite(t)))
-            raise IngestError(table.path, f"row {r + 1 + m.header}: missing time (column "
+            raise IngestError(table.path, f"row {r + 1 + table.header}: missing time (column "
                                           f"{tm.column!r})")
         return np.round(t * TIME_UNITS[tm.unit]).astype(np.int64)
     n = len(table.data)
@@ -449,6 +478,10 @@ def read_tables(src: Path, m: Mapping) -> Recording:
     ref: tuple[Path, np.ndarray] | None = None
     biotacs, baselines = {}, {}
 
+    def rel(p: Path) -> str:
+        """A file by its path relative to SRC: two sessions' folders hold files of one name."""
+        return f"{src.name}/{p.relative_to(src).as_posix()}" if p.is_relative_to(src) else str(p)
+
     def stream(b, file: str, what: str) -> Stream:
         nonlocal ref
         tab = read_table(src / file, m, cache)
@@ -456,7 +489,8 @@ def read_tables(src: Path, m: Mapping) -> Recording:
         if ref is None and what == "frames":
             ref = (tab.path, t)
         cols = columns(b.electrodes, 19, tab, f"biotac {b.name}: electrodes")
-        s = Stream(where=f"{tab.path.name}", time_ns=t, electrodes=tab.data[:, cols])
+        s = Stream(where=rel(tab.path), time_ns=t, electrodes=tab.data[:, cols],
+                   header=tab.header)
         s.columns["electrodes"] = [tab.names[i] for i in cols]
         for name in ("pdc", "tdc", "tac"):
             spec = getattr(b, name)
@@ -482,6 +516,6 @@ def read_tables(src: Path, m: Mapping) -> Recording:
     if m.trials.source == "events":
         events = read_event_table(src / m.trials.file, m)
         cache[src / m.trials.file] = None
-    return Recording(source=src, biotacs=biotacs, wrench_where=tab.path.name, wrench_t=wt,
+    return Recording(source=src, biotacs=biotacs, wrench_where=rel(tab.path), wrench_t=wt,
                      wrench=np.hstack([f, tq]), events=events, baselines=baselines,
-                     files=sorted(cache))
+                     files=sorted(cache), wrench_header=tab.header)

@@ -22,6 +22,7 @@ import numpy as np
 from stages.ingest.mapping import IngestError, Mapping
 from stages.ingest.segment import Contact, rest_level, segment
 from stages.ingest.sources import Recording, Stream
+from stages.tactile.presses import DRIFT_COUNTS
 
 PERTURBATION_TOPICS = {
     "/biotac/left": "mfm_msgs/msg/BioTac",
@@ -67,32 +68,135 @@ def check_counts(s: Stream, name: str, v: np.ndarray, m: Mapping, table: bool) -
         if len(rows):
             i = int(rows[0])
             k = int(np.argmax(bad[i]))
-            raise IngestError(_where(s.where, table, m.header, i, int(s.time_ns[i])),
-                              f"{labels[k]} is {what} ({vv[i, k]:g}; {len(rows)} frames "
-                              f"like it)")
+            at = _where(s.where, table, s.header, s.source_row(i), int(s.time_ns[i]))
+            raise IngestError(at, f"{labels[k]} is {what} ({vv[i, k]:g}; {len(rows)} frames "
+                                  f"like it)")
 
 
-def check(rec: Recording, m: Mapping) -> None:
+#: A row of a BioTac stream where at least this many of the 19 electrodes read exactly 0 is a
+#: dropout (a serial link that lost frames writes zeros; a BioTac in use reads about 260-3,470
+#: counts, docs/biotac.md section 3).
+DROPOUT_ZEROS = 10
+#: A contact's finger changes its electrodes by more than this in all (sum of |change| over
+#: the 19; rest noise is about 5 counts an electrode, docs/biotac.md section 3).
+MIN_CHANGE_COUNTS = 200.0
+
+
+def _take_rows(s: Stream, keep: np.ndarray) -> None:
+    s.row = (np.arange(len(s.time_ns)) if s.row is None else s.row)[keep]
+    for name in ("time_ns", "electrodes", "pdc", "tdc", "tac", "pac"):
+        v = getattr(s, name)
+        if v is not None:
+            setattr(s, name, v[keep])
+
+
+def _runs(rows: np.ndarray, label) -> str:
+    """ "rows 12-74, 90" for sorted indexes (labels from ``label(i)``), the first few runs."""
+    if not len(rows):
+        return ""
+    cuts = np.nonzero(np.diff(rows) > 1)[0]
+    starts, ends = np.r_[rows[0], rows[cuts + 1]], np.r_[rows[cuts], rows[-1]]
+    parts = [label(a) if a == b else f"{label(a)}-{label(b)}"
+             for a, b in zip(starts[:4], ends[:4], strict=True)]
+    return ", ".join(parts) + (" ..." if len(starts) > 4 else "")
+
+
+def spikes(el: np.ndarray, counts: float) -> np.ndarray:
+    """Rows where some electrode jumps ``counts`` away from both neighbours, which agree with
+    each other within half of it (a one-sample spike, not a press: a press's onset stays)."""
+    x = el.astype(float)
+    if len(x) < 3:
+        return np.zeros(len(x), bool)
+    mid, prev, nxt = x[1:-1], x[:-2], x[2:]
+    up = (mid - prev > counts) & (mid - nxt > counts)
+    down = (prev - mid > counts) & (nxt - mid > counts)
+    agree = np.abs(nxt - prev) < counts / 2
+    hit = ((up | down) & agree).any(axis=1)
+    return np.r_[False, hit, False]
+
+
+def clean(s: Stream, m: Mapping, table: bool) -> tuple[dict, list[str]]:
+    """Dropout rows (refused, or dropped with ``dropouts = "drop"``) and isolated spikes
+    (flagged, or dropped with ``spikes = "drop"``) of one BioTac stream; what was done, for the
+    provenance, and the warnings."""
+    def label(i: int) -> str:
+        return (f"{s.source_row(i) + 1 + int(s.header)}" if table
+                else f"{s.time_ns[i] / 1e9:.3f} s")
+
+    done = {"stream": s.where, "dropout_rows_dropped": 0, "spike_rows_dropped": 0,
+            "spike_rows_flagged": 0}
+    warnings: list[str] = []
+    el = s.electrodes
+    drop = np.nonzero((el == 0).sum(axis=1) >= DROPOUT_ZEROS)[0]
+    if len(drop):
+        i = int(drop[0])
+        if m.dropouts == "refuse":
+            k = int((el[i] == 0).sum())
+            raise IngestError(_where(s.where, table, s.header, i, int(s.time_ns[i])),
+                              f"a dropout: {k} of 19 electrodes read 0 ({len(drop)} rows like "
+                              f"it: {'rows' if table else 'at'} {_runs(drop, label)}); a BioTac "
+                              f"reads about 260-3,470 counts, and zeros are frames its serial "
+                              f"link lost. Set dropouts = \"drop\" in the mapping to leave "
+                              f"these rows out (the output's provenance counts them)")
+        keep = np.ones(len(el), bool)
+        keep[drop] = False
+        _take_rows(s, keep)
+        done["dropout_rows_dropped"] = int(len(drop))
+    sp = np.nonzero(spikes(s.electrodes, m.spike_counts))[0]
+    if len(sp):
+        i = int(sp[0])
+        x = s.electrodes[i - 1: i + 2].astype(float)
+        k = int(np.argmax(np.abs(x[1] - (x[0] + x[2]) / 2)))
+        what = (f"{len(sp)} isolated spike row{'s' if len(sp) > 1 else ''} "
+                f"({'row' if table else 'at'} {label(i)}: electrode {k + 1} reads "
+                f"{x[1, k]:g} between {x[0, k]:g} and {x[2, k]:g}"
+                + (f"; all: {_runs(sp, label)})" if len(sp) > 1 else ")"))
+        if m.spikes == "drop":
+            keep = np.ones(len(s.electrodes), bool)
+            keep[sp] = False
+            _take_rows(s, keep)
+            done["spike_rows_dropped"] = int(len(sp))
+        else:
+            done["spike_rows_flagged"] = int(len(sp))
+            warnings.append(f"{s.where}: {what}, kept; spikes = \"drop\" in the mapping "
+                            f"leaves such rows out")
+    return done, warnings
+
+
+def check(rec: Recording, m: Mapping) -> list[str]:
+    """Every check of the module docstring; dropout and spike rows cleaned as the mapping
+    says (recorded in ``rec.cleaning``). Returns the warnings."""
     table = m.kind == "table"
+    warnings: list[str] = []
+    rec.cleaning = []
     for streams in (rec.biotacs, rec.baselines):
         for s in streams.values():
-            check_times(s.where, s.time_ns, table, m.header)
+            check_times(s.where, s.time_ns, table, s.header)
+            done, w = clean(s, m, table)
+            if any(v for k, v in done.items() if k != "stream"):
+                rec.cleaning.append(done)
+            warnings += w
+            if not len(s.time_ns):
+                raise IngestError(s.where, "no frames left once the dropout rows are dropped")
             check_counts(s, "electrodes", s.electrodes, m, table)
             if s.pdc is not None:
                 check_counts(s, "pdc", s.pdc, m, table)
-    check_times(rec.wrench_where, rec.wrench_t, table, m.header)
+    check_times(rec.wrench_where, rec.wrench_t, table, rec.wrench_header)
     bad = np.nonzero(~np.isfinite(rec.wrench).all(axis=1))[0]
     if len(bad):
         i = int(bad[0])
-        raise IngestError(_where(rec.wrench_where, table, m.header, i, int(rec.wrench_t[i])),
+        raise IngestError(_where(rec.wrench_where, table, rec.wrench_header, i,
+                                 int(rec.wrench_t[i])),
                           f"NaN or missing force/torque ({len(bad)} samples like it)")
     if m.wrench.range_n is not None:
         sat = np.nonzero((np.abs(rec.wrench[:, :3]) >= m.wrench.range_n).any(axis=1))[0]
         if len(sat):
             i = int(sat[0])
-            raise IngestError(_where(rec.wrench_where, table, m.header, i, int(rec.wrench_t[i])),
+            raise IngestError(_where(rec.wrench_where, table, rec.wrench_header, i,
+                                 int(rec.wrench_t[i])),
                               f"force saturated (a component at or beyond wrench.range_n = "
                               f"{m.wrench.range_n} N; {len(sat)} samples like it)")
+    return warnings
 
 
 def provenance(rec: Recording, m: Mapping) -> dict[str, str]:
@@ -115,7 +219,8 @@ def provenance(rec: Recording, m: Mapping) -> dict[str, str]:
     return {"tool": "mfm ingest", "reader": f"rosbags {rb}" if m.kind == "bag" else "numpy",
             "source_name": rec.source.name, "sources": json.dumps(files, sort_keys=True),
             "mapping_file": m.path.name, "mapping": m.text,
-            "mapping_sha256": hashlib.sha256(m.text.encode()).hexdigest()}
+            "mapping_sha256": hashlib.sha256(m.text.encode()).hexdigest(),
+            "cleaning": json.dumps(rec.cleaning, sort_keys=True)}
 
 
 def _int_counts(v: np.ndarray | None, n: int, width: int | None = None) -> np.ndarray:
@@ -147,6 +252,12 @@ def absent_fields(rec: Recording) -> str:
     out = sorted({f for s in rec.biotacs.values() for f in ("pdc", "tdc", "tac", "pac")
                   if getattr(s, f) is None})
     return ", ".join(out) or "none"
+
+
+def in_ft_frame_vec(f: np.ndarray, m: Mapping) -> np.ndarray:
+    """One force (3,) as ``in_ft_frame`` writes the reference."""
+    sign = 1.0 if m.wrench.sign == "applied" else -1.0
+    return sign * (np.asarray(m.wrench.rotation, float) @ f)
 
 
 def in_ft_frame(rec: Recording, m: Mapping) -> np.ndarray:
@@ -223,6 +334,108 @@ def write_session(rec: Recording, m: Mapping, session: int, path: Path) -> dict:
 class Segmented:
     contacts: list[Contact]
     fingers: list[str]
+    level: np.ndarray                   # the force at rest (3,): the sensor's zero or stated
+    level_name: str
+    warnings: list[str]
+
+
+def force_rest(rec: Recording, m: Mapping) -> tuple[np.ndarray, str, list[str]]:
+    """The force's no-contact level: the sensor's own zero, unless the mapping states that the
+    first ``trials.rest_s`` seconds are at rest (then checked: far from zero is said)."""
+    tr = m.trials
+    if tr.rest_s is None:
+        return np.zeros(3), "sensor zero", []
+    level = rest_level(rec.wrench_t, rec.wrench[:, :3], tr.rest_s)
+    name = f"stated rest (the first {tr.rest_s:g} s)"
+    warnings = []
+    if np.linalg.norm(level) > tr.threshold:
+        warnings.append(f"{rec.wrench_where}: the stated rest (trials.rest_s = {tr.rest_s:g}) "
+                        f"reads |F| = {np.linalg.norm(level):.2f} N, more than the contact "
+                        f"threshold ({tr.threshold:g}) from the sensor's zero: contacts are "
+                        f"found and tared against it as stated; if the fingertip touched the "
+                        f"sensor then, leave rest_s out (the level is then the sensor's zero)")
+    for name_f, s in rec.biotacs.items():
+        base = rec.baselines.get(name_f)
+        first = s.time_ns <= s.time_ns[0] + int(tr.rest_s * 1e9)
+        if base is not None and first.any():
+            d = float(np.median(np.abs(np.median(s.electrodes[first], axis=0)
+                                       - np.median(base.electrodes, axis=0))))
+            if d > DRIFT_COUNTS:
+                warnings.append(f"{s.where}: in the stated rest (the first {tr.rest_s:g} s) "
+                                f"the electrodes are {d:.0f} counts (median) from the "
+                                f"no-contact recording {base.where}: was {name_f} at rest?")
+    return level, name, warnings
+
+
+def _pdc_rises(rec: Recording, m: Mapping) -> tuple[dict, list[str]]:
+    """Each PDC above its no-contact level: the stated rest, else the finger's no-contact
+    recording, else the recording's lowest PDC (its 1st percentile: pressing raises it)."""
+    rises, notes = {}, []
+    for name, s in rec.biotacs.items():
+        if s.pdc is None:
+            continue
+        base = rec.baselines.get(name)
+        if m.trials.rest_s is not None:
+            lvl = rest_level(s.time_ns, s.pdc, m.trials.rest_s)
+        elif base is not None and base.pdc is not None:
+            lvl = float(np.median(base.pdc))
+        else:
+            lvl = float(np.percentile(s.pdc, 1))
+            notes.append(f"{s.where}: the PDC's no-contact level taken as its lowest (the 1st "
+                         f"percentile, {lvl:.0f} counts): no no-contact recording with PDC and "
+                         f"no stated rest")
+        rises[name] = (s.time_ns, s.pdc - lvl)
+    return rises, notes
+
+
+def _electrode_level(s: Stream, base: Stream | None, outside: np.ndarray) -> np.ndarray:
+    """A finger's electrodes at no contact: its no-contact recording, else its frames outside
+    every contact (at least 10), else its median (a finger mostly at rest)."""
+    if base is not None:
+        return np.median(base.electrodes, axis=0)
+    if outside.sum() >= 10:
+        return np.median(s.electrodes[outside], axis=0)
+    return np.median(s.electrodes, axis=0)
+
+
+def assign_fingers(rec: Recording, contacts: list[Contact], rises: dict) -> list[str]:
+    """The finger of each contact: the largest PDC rise, or without PDC the largest electrode
+    change from its no-contact level; a contact no finger responds to is refused by name."""
+    names = list(rec.biotacs)
+    if len(names) == 1:
+        return names * len(contacts)
+    if len(rises) == len(names):
+        out = []
+        for c in contacts:
+            score = {n: (float(np.median(r[(t >= c.start_ns) & (t <= c.end_ns)]))
+                         if ((t >= c.start_ns) & (t <= c.end_ns)).any() else -np.inf)
+                     for n, (t, r) in rises.items()}
+            out.append(max(score, key=score.get))
+        return out
+    levels = {}
+    for n, s in rec.biotacs.items():
+        inside = np.zeros(len(s.time_ns), bool)
+        for c in contacts:
+            inside |= (s.time_ns >= c.start_ns) & (s.time_ns <= c.end_ns)
+        levels[n] = _electrode_level(s, rec.baselines.get(n), ~inside)
+    out = []
+    for k, c in enumerate(contacts):
+        score = {}
+        for n, s in rec.biotacs.items():
+            inside = (s.time_ns >= c.start_ns) & (s.time_ns <= c.end_ns)
+            score[n] = (float(np.median(np.abs(s.electrodes[inside] - levels[n]).sum(axis=1)))
+                        if inside.any() else 0.0)
+        best = max(score, key=score.get)
+        if score[best] < MIN_CHANGE_COUNTS:
+            raise IngestError(rec.source, f"contact {k} ({c.start_ns / 1e9:.2f}-"
+                                          f"{c.end_ns / 1e9:.2f} s): no finger's electrodes "
+                                          f"respond to it (the largest total change is "
+                                          f"{score[best]:.0f} counts, {best}; expected at least "
+                                          f"{MIN_CHANGE_COUNTS:.0f}), so it belongs to no "
+                                          f"[[biotac]]: map the pressed finger's pdc, or ingest "
+                                          f"the fingers one at a time")
+        out.append(best)
+    return out
 
 
 def segment_presses(rec: Recording, m: Mapping) -> Segmented:
@@ -230,18 +443,25 @@ def segment_presses(rec: Recording, m: Mapping) -> Segmented:
     tr = m.trials
     kw = dict(threshold=tr.threshold, release=tr.release, min_contact_s=tr.min_contact_s,
               min_gap_s=tr.min_gap_s, tare_s=tr.tare_s, guard_s=tr.guard_s)
-    rises = {}
-    for name, s in rec.biotacs.items():
-        if s.pdc is not None:
-            rises[name] = (s.time_ns, s.pdc - rest_level(s.time_ns, s.pdc, tr.rest_s))
+    level, level_name, warnings = force_rest(rec, m)
+    rises, notes = _pdc_rises(rec, m)
     try:
         if tr.source == "force":
-            f = rec.wrench[:, :3]
-            sig = np.linalg.norm(f - rest_level(rec.wrench_t, f, tr.rest_s), axis=1)
+            sig = np.linalg.norm(rec.wrench[:, :3] - level, axis=1)
             contacts = segment(rec.wrench_t, sig, **kw)
+            lowest = float(np.percentile(sig, 1))
+            release = tr.threshold / 2 if tr.release is None else tr.release
+            if lowest > release:
+                warnings.append(f"{rec.wrench_where}: the force never comes back to the "
+                                f"{level_name} (99 % of it lies {lowest:.2f} N or more away, "
+                                f"above the release level {release:g}): the fingertip never "
+                                f"leaves the sensor, or the sensor was not zeroed (then state "
+                                f"a rest with trials.rest_s); each contact without a no-contact "
+                                f"window is tared from the finger's no-contact recording")
         else:
             if not rises:
-                raise IngestError(m.path, "trials.from = \"pdc\" but no [[biotac]] maps a pdc")
+                raise IngestError(m.path, "trials.from = \"pdc\" but no [[biotac]] maps a pdc "
+                                          "(a recording without PDC: trials.from = \"force\")")
             if tr.sensor is not None and tr.sensor not in rises:
                 raise IngestError(m.path, f"trials.sensor = {tr.sensor!r}: not a [[biotac]] "
                                           f"with a pdc ({', '.join(rises)})")
@@ -249,25 +469,54 @@ def segment_presses(rec: Recording, m: Mapping) -> Segmented:
             t0 = rises[names[0]][0]
             sig = np.max([np.interp(t0, *rises[n]) for n in names], axis=0)
             contacts = segment(t0, sig, **kw)
+            warnings += notes
     except ValueError as e:
         raise IngestError(m.path, f"[trials]: {e}") from None
     if not contacts:
         raise IngestError(rec.source, f"no contact found (trials.from = {tr.source!r}, threshold "
-                                      f"{tr.threshold} above the level of the first "
-                                      f"{tr.rest_s} s)")
-    fingers = []
-    for c in contacts:
-        if len(rec.biotacs) == 1 or not rises:
-            fingers.append(next(iter(rec.biotacs)) if len(rec.biotacs) == 1 else "")
-            continue
-        best, score = "", -np.inf
-        for name, (t, r) in rises.items():
-            inside = (t >= c.start_ns) & (t <= c.end_ns)
-            v = float(np.median(r[inside])) if inside.any() else -np.inf
-            if v > score:
-                best, score = name, v
-        fingers.append(best)
-    return Segmented(contacts, fingers)
+                                      f"{tr.threshold} above the "
+                                      f"{level_name if tr.source == 'force' else 'PDC at rest'})")
+    fingers = assign_fingers(rec, contacts, rises)
+    warnings += plausibility(rec, contacts, fingers, level)
+    return Segmented(contacts, fingers, level, level_name, warnings)
+
+
+def plausibility(rec: Recording, contacts: list[Contact], fingers: list[str],
+                 level: np.ndarray) -> list[str]:
+    """Mix-ups a user makes, said before anything is kept: a no-contact recording that is not
+    this finger's (stages/tactile/presses.py: ``no_contact_mismatch``), a finger whose electrodes
+    do not respond to the force (``sensitivity``: was it pressed?)."""
+    from stages.tactile.presses import (
+        MIN_SENSITIVITY,
+        frame_reference,
+        mismatch_text,
+        no_contact_mismatch,
+        sensitivity,
+    )
+
+    out = []
+    for n, s in rec.biotacs.items():
+        ref, _ = frame_reference(rec.wrench_t, rec.wrench[:, :3], s.time_ns, 10_000_000)
+        base = rec.baselines.get(n)
+        if base is not None:
+            d = no_contact_mismatch(s.electrodes, ref, base.electrodes, level)
+            if d["mismatch"]:
+                out.append(f"{base.where}: its electrodes and {s.where}'s lowest-force frames "
+                           f"{mismatch_text(d)}: is it {n}'s no-contact recording?")
+        which = np.full(len(s.time_ns), -1)
+        for k, (c, f) in enumerate(zip(contacts, fingers, strict=True)):
+            if f == n:
+                which[(s.time_ns >= c.start_ns) & (s.time_ns <= c.end_ns)] = k
+        inside = which >= 0
+        if inside.sum() >= 10:
+            sens = sensitivity(s.electrodes[inside], ref[inside] - level)
+            if sens < MIN_SENSITIVITY:
+                out.append(f"{s.where}: {n}'s electrodes do not respond to the force (the sum "
+                           f"of |slope| of counts against |F| is {sens:.0f} counts per N over "
+                           f"its {int(inside.sum())} contact frames; a pressed BioTac's is "
+                           f"1,100-2,000): was {n} pressed, and is this its file? "
+                           f"tactile.presses will not evaluate it")
+    return out
 
 
 def write_presses(rec: Recording, m: Mapping, path: Path) -> dict:
@@ -300,13 +549,18 @@ def write_presses(rec: Recording, m: Mapping, path: Path) -> dict:
         "segmented_from": tr.source, "threshold": tr.threshold,
         "release": tr.threshold / 2 if tr.release is None else tr.release,
         "min_contact_s": tr.min_contact_s, "tare_s": tr.tare_s, "guard_s": tr.guard_s,
+        "force_level": seg.level_name,
         "absent_fields": absent_fields(rec),
         "no_contact_recordings": json.dumps(sorted(rec.baselines))},
         "ingest": provenance(rec, m)}
+    if tr.rest_s is not None:   # the reference is written in the sensor's frame, sign applied
+        meta["presses"]["force_rest_level_n"] = json.dumps(
+            np.round(in_ft_frame_vec(seg.level, m), 9).tolist())
     _write(path, topics, meta, msgs)
     return {"contacts": len(seg.contacts),
             "tared": sum(c.tare is not None for c in seg.contacts),
-            "frames": len(next(iter(rec.biotacs.values())).time_ns)}
+            "frames": len(next(iter(rec.biotacs.values())).time_ns),
+            "warning_list": seg.warnings}
 
 
 def read_back(path: Path, m: Mapping) -> list[str]:

@@ -21,35 +21,50 @@ def presses(ctx, rep: Report) -> None:
         return
     body = rep.section("Real presses: the ICRA 2019 network against a force/torque reference")
     body.append(("text", "Each press recording ingested from a lab (docs/ingest.md): every frame "
-                 "of a contact tared by the no-contact window before it; the rotation between the "
-                 "reference sensor's frame and the BioTac's fitted on the even-numbered contacts "
-                 "and the errors measured on the odd-numbered ones, for both sign conventions of "
-                 "the reference; beside the network, the fitting half's mean direction for every "
-                 "test frame (the simplest baseline)."))
+                 "of a contact tared by the no-contact window before it where the evidence says "
+                 "it is one, else by the finger's no-contact recording and the sensor's rest "
+                 "(its own zero unless a rest was stated); the rotation between the reference "
+                 "sensor's frame and the BioTac's fitted on one half of the frames (every other "
+                 "contact, or the first half in time when the contacts are few) and the errors "
+                 "measured on the other, for both sign conventions of the reference; the "
+                 "convention used is the better fit by a margin. Beside the network, the fitting "
+                 "half's mean direction for every test frame (the simplest baseline)."))
     if "note" in res:
         body.append(("text", res["note"]))
     numbers = rep.numbers.setdefault("presses", {})
     for rec in res["recordings"]:
         t = Table(f"presses_{rec['file'].removesuffix('.mcap')}",
                   f"{rec['file']} ({rec['source']}; {rec['contacts']} contacts; the mapping "
-                  f"states the reference's sign as '{rec['ft_sign_stated']}')",
+                  f"states the reference's sign as '{rec['ft_sign_stated']}'; absent fields: "
+                  f"{rec.get('absent_fields', 'none')})",
                   ["finger", "sign", "contacts fit / test", "frames test",
                    "median error (deg)", "90th pct (deg)", "mean direction, median (deg)",
                    "|F| ratio, median", "fit median (deg)"])
+        notes = []
         for finger, r in rec["fingers"].items():
             numbers.setdefault(rec["file"], {})[finger] = r
             if "conventions" not in r:
-                t.add(finger, "-", f"{r['contacts_fit']} / {r['contacts_test']}",
-                      str(r["frames_test"]), r.get("note", "-"), "-", "-", "-", "-")
+                t.add(finger, "-", f"{r.get('contacts_fit', 0)} / {r.get('contacts_test', 0)}",
+                      str(r.get("frames_test", 0)), r.get("note", "-"), "-", "-", "-", "-")
                 continue
+            used = r.get("used", r["better_fit"])
             for conv, c in r["conventions"].items():
-                mark = " (better fit)" if conv == r["better_fit"] else ""
+                mark = (" (used, better fit)" if conv == used == r["better_fit"] else
+                        " (used)" if conv == used else " (better fit)"
+                        if conv == r["better_fit"] else "")
                 t.add(finger, conv.replace("_", " ") + mark,
                       f"{r['contacts_fit']} / {r['contacts_test']}", str(r["frames_test"]),
                       fmt(c["median_deg"], 1), fmt(c["p90_deg"], 1),
                       fmt(c["baseline_mean_direction_median_deg"], 1),
                       fmt(c["magnitude_ratio_median"], 2), fmt(c["fit_median_deg"], 1))
+            if "split" in r:
+                tares = ", ".join(sorted({x["tare"] for x in r.get("tares", [])}))
+                notes.append(f"{finger}: split {r['split']}; gate {r['gate']}; tare {tares}"
+                             + "".join(f"; {n}" for n in r.get("notes", []) + r.get("warnings",
+                                                                                    [])))
         body.append(("table", t))
+        if notes:
+            body.append(("text", " ".join(notes)))
 
 
 def simulator_checks(ctx, rep: Report, out: Path) -> None:

@@ -246,6 +246,7 @@ def read_session(path: str | Path, ingest: Ingest, limits: Limits) -> tuple[
         flag(int(wt[k]), LogError(path, what, topic=ingest.wrench_topic))
     # per trial: frames on sensor 1's clock, sensor 2 matched, wrench averaged per frame
     rows, el_out, pdc_out, w_out, t_out, row_out = [], [], [], [], [], []
+    absent = absent_fields(scan.metadata.get("session", {}))
     frame_ns = int(limits.frame_s * 1e9)
     gap_ns = int(limits.max_gap_s * 1e9)
     t_a, t_b = streams[0]["time"], streams[1]["time"]
@@ -293,7 +294,8 @@ def read_session(path: str | Path, ingest: Ingest, limits: Limits) -> tuple[
                "replicate": int(ev.replicate), "commanded_angle": float(ev.commanded_angle),
                "speed": float(ev.speed), "distance": float(ev.distance),
                "grip_level": str(ev.grip_level), "grip_force": float(ev.grip_force),
-               **{f"t_{e}": int(d[e]) for e in EVENTS}, "frames": int(len(ta))}
+               **{f"t_{e}": int(d[e]) for e in EVENTS}, "frames": int(len(ta)),
+               "absent_fields": absent}
         el = np.stack([streams[0]["electrodes"][ia0:ia1], streams[1]["electrodes"][jb]], axis=1)
         pdc = np.stack([streams[0]["pdc"][ia0:ia1], streams[1]["pdc"][jb]], axis=1)
         el_out.append(el.astype(np.int16))
@@ -315,6 +317,23 @@ def read_session(path: str | Path, ingest: Ingest, limits: Limits) -> tuple[
     errs = [bad[t] for t in sorted(bad)] + lost_spans
     data.dropped = [{"file": path.name, "trial": e.trial, "reason": e.what} for e in errs]
     return data, errs
+
+
+def absent_fields(session_meta: dict) -> str:
+    """The BioTac fields a session lacks (its ``absent_fields`` metadata, written by ``mfm
+    ingest``; a real recording without PDC holds zeros there), sorted and comma-separated, ""
+    when it has all of them."""
+    a = str(session_meta.get("absent_fields", "none"))
+    return "" if a in ("", "none") else ", ".join(sorted(x.strip() for x in a.split(",")))
+
+
+def lacks(rows: dict, field: str) -> list[str]:
+    """The session files of a trials table whose recordings lack ``field`` (e.g. "pdc")."""
+    absent = rows.get("absent_fields")
+    if absent is None:
+        return []
+    return sorted({str(f) for f, a in zip(rows["session_file"], absent, strict=True)
+                   if field in str(a).split(", ")})
 
 
 def angle_wrap(a: np.ndarray | float) -> np.ndarray | float:

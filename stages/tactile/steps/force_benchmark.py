@@ -49,6 +49,7 @@ def force_benchmark(ctx) -> None:
         read_checkpoint,
     )
     from stages.tactile.steps.io import load, read_table, write_table
+    from stages.tactile.trials import lacks
 
     P = ctx.item
     b = ctx.params.table("tactile.force_benchmark")
@@ -85,7 +86,10 @@ def force_benchmark(ctx) -> None:
     # the images' window: its last frame at the release or at the motion's end (tactile.images)
     end_at = ("t_release" if ctx.params["tactile.images.window_end"] == "release"
               else "t_perturbation_end")
-    tared, pdc_t = [], []
+    # a session without PDC (absent_fields) holds zeros there: the network's PDC gate would
+    # zero every force, so its frames are not gated
+    no_pdc = set(lacks(rows, "pdc"))
+    tared, pdc_t, gated = [], [], []
     trials = list(dict.fromkeys(zip(idx["session_file"][sel], idx["trial_id"][sel],
                                     strict=True)))
     for f, tid in trials:
@@ -99,8 +103,10 @@ def force_benchmark(ctx) -> None:
                            f"frames before the images' window ends ({end_at})")
         tared.append(el[end - steps:end, 0] - tare)
         pdc_t.append(pdc[end - steps:end, 0] - tare_p)
+        gated.append(np.full(steps, f not in no_pdc))
     tared = np.concatenate(tared).astype(np.float32)
     pdc_t = np.concatenate(pdc_t)
+    gated = np.concatenate(gated)
     contact = math.radians(ctx.params[f"tactile.protocol.{P}.contact_angle_deg"])
     label = idx["label_angle"][sel]
     fold = idx["fold"][sel]
@@ -110,11 +116,15 @@ def force_benchmark(ctx) -> None:
     preds = {k: [] for k in ("model", "fold", "trial_id", "session_file", "step", "label_angle",
                              "fx", "fy", "fz", "in_plane_angle", "abs_error_deg")}
     metrics = {"pretrained": "used" if "icra19" in models else "missing",
+               "pdc_gate": (f"tared PDC > {b['pdc_gate']:g}" if not no_pdc else
+                            f"tared PDC > {b['pdc_gate']:g}, except the sessions without PDC "
+                            f"({', '.join(sorted(no_pdc))}): not gated"),
                "frames": int(len(label)),
                "median_error_deg_cnn": float(np.median(err_c))}
     proximal = (np.degrees(label) >= 125) & (np.degrees(label) <= 235)
     for name, model in models.items():
-        force = estimate_forces(model, tared, pdc_t, float(b["pdc_gate"]))
+        force = estimate_forces(model, tared)
+        force[gated & (pdc_t <= float(b["pdc_gate"]))] = 0.0   # the network's own PDC gate
         # the network's force is the fingertip's on the object (along the gripper's motion):
         # the label convention (object against a fixed gripper) is the opposite direction
         angle = np.mod(in_plane_angle(force, contact) + math.pi, 2 * math.pi)

@@ -23,11 +23,19 @@ def hmm_features(ctx) -> None:
     import numpy as np
 
     from stages.tactile.steps.io import load, read_table, write_table
+    from stages.tactile.trials import lacks
 
     P = ctx.item
     steps = int(ctx.params["tactile.hmm_features.steps"])
     base = ctx.input(f"tactile.baseline@{P}")
     rows = read_table(base / "trials.parquet")
+    no_pdc = lacks(rows, "pdc")
+    if no_pdc:
+        raise MFMError(f"tactile.hmm_features@{P}: {', '.join(no_pdc)}: the recording has no "
+                       f"PDC (its absent_fields), and Chapter 2's observations (eq. 2.1) are "
+                       f"the electrodes and the PDC of both sensors; nothing was trained. "
+                       f"Record PDC, or use the Chapter 3 chain (its images need only the "
+                       f"electrodes)")
     lab = read_table(ctx.input(f"tactile.labels@{P}", "labels.parquet"))
     d_el, d_pdc, t_rel, trow = load(base, "delta_electrodes", "delta_pdc", "t_rel", "trial_row")
     starts = np.searchsorted(trow, np.arange(len(rows["trial_id"]) + 1))

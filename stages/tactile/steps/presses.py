@@ -2,15 +2,35 @@
 
 For every press recording in ``tactile.presses.folder`` (written by ``mfm ingest``) and every
 finger in it: the pretrained network's 3-D force on each usable frame against the reference
-sensor's, after the rotation between the two frames fitted on one half of the contacts, for
-both sign conventions of the reference (stages/tactile/presses.py). Without press recordings
-the stage writes an empty result and the report says nothing of it; without the checkpoint it
-says so and evaluates nothing.
+sensor's, after the rotation between the two frames fitted on one half and tested on the
+other, with every decision the data forced said in the result (the tare of each contact, the
+gate, the split, the sign convention; stages/tactile/presses.py). Without press recordings the
+stage writes an empty result and the report says nothing of it; without the checkpoint it says
+so and evaluates nothing.
 """
 
 from __future__ import annotations
 
 from pipeline import MFMError, stage
+
+
+def finger_metrics(rec: dict) -> dict:
+    """What ``mfm show`` lists per recording and finger."""
+    out = {}
+    for finger, r in rec["fingers"].items():
+        m = {"contacts": r.get("contacts"), "frames_fit": r.get("frames_fit"),
+             "frames_test": r.get("frames_test"), "gate": r.get("gate"),
+             "split": r.get("split"),
+             "tares": sorted({t["tare"] for t in r.get("tares", [])})}
+        if "median_deg" in r:
+            m.update(median_deg=round(r["median_deg"], 2),
+                     baseline_median_deg=round(r["baseline_mean_direction_median_deg"], 2),
+                     magnitude_ratio=round(r["magnitude_ratio_median"], 3),
+                     sign_used=r["sign_used"], sign_stated=rec["ft_sign_stated"])
+        if "note" in r:
+            m["note"] = r["note"]
+        out[f"{rec['file']} {finger}"] = m
+    return out
 
 
 @stage("tactile.presses", params=["tactile.presses", "tactile.force_benchmark.checkpoint"],
@@ -27,7 +47,7 @@ def presses(ctx) -> None:
         estimate_forces,
         read_checkpoint,
     )
-    from stages.tactile.presses import contact_frames, evaluate, read_presses
+    from stages.tactile.presses import evaluate_finger, read_presses
 
     p = ctx.params.table("tactile.presses")
     folder = ctx.deps[p["folder"]]
@@ -40,6 +60,7 @@ def presses(ctx) -> None:
         ctx.log.warning(result["note"])
         files = []
     model = None
+    metrics: dict = {}
     for f in files:
         if model is None:
             try:
@@ -52,16 +73,19 @@ def presses(ctx) -> None:
             raise MFMError(f"tactile.presses: {e}") from None
         rec = {"file": f.name, "source": log.meta.get("source", ""),
                "ft_sign_stated": log.meta.get("ft_sign", ""), "contacts": len(log.contacts),
-               "fingers": {}}
+               "absent_fields": log.meta.get("absent_fields", "none"),
+               "force_level": log.rest_level[1], "fingers": {}}
         for finger in log.fingers:
-            fr, notes = contact_frames(log, finger, p["min_force_n"], p["pdc_gate"])
-            force = estimate_forces(model, fr["electrodes"].astype("float32"), fr["pdc"],
-                                    pdc_gate=p["pdc_gate"]).astype(float)
-            res = evaluate(force, fr["reference"], fr["contact"])
-            res["notes"] = notes
+            res = evaluate_finger(
+                log, finger, lambda e, _pdc, net=model: estimate_forces(net, e.astype("float32")),
+                min_force_n=p["min_force_n"], pdc_gate=p["pdc_gate"],
+                min_contacts=p["min_contacts"], sign_margin_deg=p["sign_margin_deg"])
             rec["fingers"][finger] = res
-            ctx.log.info("%s %s: %s", f.name, finger, {k: v for k, v in res.items()
-                                                      if k != "conventions"})
+            for w in res["warnings"]:
+                ctx.log.warning("%s %s", f.name, w)
+            ctx.log.info("%s %s: %s", f.name, finger,
+                         {k: v for k, v in res.items() if k not in ("conventions", "tares")})
         result["recordings"].append(rec)
+        metrics |= finger_metrics(rec)
     (ctx.out / "results.json").write_text(json.dumps(result, indent=1, sort_keys=True) + "\n")
-    ctx.metrics({"recordings": len(result["recordings"])})
+    ctx.metrics({"recordings": len(result["recordings"]), **metrics})

@@ -1,10 +1,11 @@
 """``tactile.trials@P``: read and validate the session logs into per-trial time series.
 
 Outputs: trials.parquet (one row per kept trial: session file, trial id, the commanded case, the
-event times in ns, the number of frames) and, over all kept trials' frames on the BioTac clock,
-electrodes.npy (N, 2, 19) int16, pdc.npy (N, 2) int16, wrench.npy (N, 6) float64 (the object's
-wrench averaged over each 10 ms frame, sensor frame), time_ns.npy (N,) int64 and
-trial_row.npy (N,) int32 (the row of trials.parquet each frame belongs to).
+event times in ns, the number of frames, the BioTac fields its recording lacks) and, over all
+kept trials' frames on the BioTac clock, electrodes.npy (N, 2, 19) int16, pdc.npy (N, 2) int16,
+wrench.npy (N, 6) float64 (the object's wrench averaged over each 10 ms frame, sensor frame),
+time_ns.npy (N,) int64 and trial_row.npy (N,) int32 (the row of trials.parquet each frame
+belongs to).
 """
 
 from __future__ import annotations
@@ -126,7 +127,7 @@ def trials(ctx) -> None:
         raise MFMError(fatal[0] + (f" (and {len(fatal) - 1} more files)" if len(fatal) > 1
                                    else ""))
     check_sessions(folder, files, results, int(ctx.params[f"tactile.protocol.{P}.sessions"]))
-    rows, parts, dropped, messages = [], [], [], 0
+    rows, parts, dropped, messages, absent = [], [], [], 0, {}
     for r in results:
         d = r["data"]
         base = len(rows)
@@ -136,6 +137,11 @@ def trials(ctx) -> None:
         messages += d.messages
         for e in r["errors"]:
             ctx.log.warning("quarantined: %s", e)
+        if d.rows and d.rows[0]["absent_fields"]:
+            absent[d.rows[0]["session_file"]] = d.rows[0]["absent_fields"]
+            ctx.log.warning("%s: the recording has no %s (written as 0; the trials table's "
+                            "absent_fields says so to the stages that read them)",
+                            d.rows[0]["session_file"], d.rows[0]["absent_fields"])
     total = len(rows) + len(dropped)
     if total and len(dropped) / total > t["max_bad_fraction"]:
         raise MFMError(f"tactile.trials@{P}: {len(dropped)} of {total} trials are bad, more than "
@@ -150,4 +156,4 @@ def trials(ctx) -> None:
     pq.write_table(pa.Table.from_pylist(rows), out / "trials.parquet", compression="zstd")
     ctx.metrics({"files": len(files), "trials": len(rows), "dropped": len(dropped),
                  "dropped_trials": dropped, "messages": messages,
-                 "frames": int(sum(len(p[3]) for p in parts))})
+                 "frames": int(sum(len(p[3]) for p in parts)), "absent_fields": absent})
