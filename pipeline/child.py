@@ -23,14 +23,36 @@ import json
 import os
 import signal
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from .errors import MFMError
+from .process import die_with_parent, limit_threads
 from .registry import Stage
 
 METRICS_FILE = "metrics.json"
-THREAD_VARS = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")
+
+
+@dataclass(frozen=True, slots=True)
+class Job:
+    """Everything a stage's process is handed (the scheduler builds it, ``child_main`` runs
+    it): what to run, in which workspace, with which params, inputs and deps, where to write
+    and log, and how ``ctx.map`` fans out."""
+
+    stage: Stage
+    root: Path
+    out: Path                               # a fresh folder under artifacts/tmp
+    params: dict[str, Any]                  # the declared params' values (and seed, threads)
+    inputs: dict[str, Path]                 # upstream stage -> the folder of its outputs
+    upstream: dict[str, dict[str, Any] | None]  # upstream stage -> its lock record
+    deps: dict[str, Path]
+    profile: str
+    log: Path
+    key: str
+    executor: str | None
+    workers: int
+    engine_pid: int
 
 
 class _Tee:
@@ -50,42 +72,6 @@ class _Tee:
         return bool(getattr(self.streams[0], "isatty", lambda: False)())
 
 
-def die_with_parent(parent_pid: int | None = None) -> None:
-    """Have the kernel SIGKILL this process when its parent ends (Linux); elsewhere a no-op.
-
-    If the parent already died before the call (the race PR_SET_PDEATHSIG cannot see), exit now.
-    """
-    try:
-        import ctypes
-
-        libc = ctypes.CDLL(None, use_errno=True)
-        PR_SET_PDEATHSIG = 1
-        libc.prctl(PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
-    except (OSError, AttributeError):
-        return
-    if parent_pid is not None and os.getppid() != parent_pid:
-        os._exit(1)
-
-
-def limit_threads(threads: int) -> Any:
-    """Enforce ``threads`` in this process: the environment for libraries loaded later, and the
-    pools of the libraries already loaded (threadpoolctl; torch if imported). Returns the
-    threadpoolctl limiter, which must stay referenced."""
-    for var in THREAD_VARS:
-        os.environ[var] = str(threads)
-    limiter = None
-    try:
-        from threadpoolctl import threadpool_limits
-
-        limiter = threadpool_limits(limits=threads)
-    except ImportError:  # pragma: no cover - a declared dependency
-        pass
-    if "torch" in sys.modules:
-        torch = sys.modules["torch"]
-        torch.set_num_threads(threads)
-    return limiter
-
-
 def preload() -> None:
     """Modules every child needs, imported once in the engine instead of in every fork."""
     import logging  # noqa: F401
@@ -97,7 +83,24 @@ def preload() -> None:
     from . import context  # noqa: F401
 
 
-def child_main(conn: Any, spec: dict[str, Any]) -> None:
+def disk_full(e: BaseException, job: Job) -> str | None:
+    """The message for a write the disk had no room for (errno ENOSPC, or numpy's short-write
+    ``52473 requested and 16368 written``, which carries neither errno nor path), else None."""
+    import errno
+    import re
+
+    if not isinstance(e, OSError):
+        return None
+    short = e.errno is None and re.fullmatch(r"\d+ requested and \d+ written", str(e))
+    if e.errno != errno.ENOSPC and not short:
+        return None
+    where = e.filename or f"its outputs in {job.out}"
+    return (f"no space left on device: the stage could not write {where} "
+            f"({e.strerror or e}); free space on that disk and rerun (nothing of this run "
+            f"was kept)")
+
+
+def child_main(conn: Any, job: Job) -> None:
     """Run one stage in this (forked) process and send the result back over ``conn``."""
     import logging
     import resource
@@ -106,16 +109,16 @@ def child_main(conn: Any, spec: dict[str, Any]) -> None:
     from .context import Context
     from .workspace import drop_inherited_locks
 
-    die_with_parent(spec.get("engine_pid"))
+    die_with_parent(job.engine_pid)
     drop_inherited_locks()
     for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):  # the engine's handlers are
         if signal.getsignal(sig) is not signal.SIG_IGN:         # its own; nohup's stays
             signal.signal(sig, signal.SIG_DFL)
-    st: Stage = spec["stage"]
-    threads = int(spec["params"].get("threads", 1))
+    st = job.stage
+    threads = int(job.params.get("threads", 1))
     _limiter = limit_threads(threads)  # noqa: F841 - kept alive for the stage's run
-    os.chdir(spec["root"])
-    logf = open(spec["log"], "w", buffering=1)
+    os.chdir(job.root)
+    logf = open(job.log, "w", buffering=1)
     sys.stdout = _Tee(sys.__stdout__, logf)  # type: ignore[assignment]
     sys.stderr = _Tee(sys.__stderr__, logf)  # type: ignore[assignment]
     log = logging.getLogger(f"mfm.{st.name}")
@@ -130,20 +133,20 @@ def child_main(conn: Any, spec: dict[str, Any]) -> None:
     sh.setLevel(logging.WARNING)
     sh.addFilter(lambda record: not getattr(record, "file_only", False))
     log.addHandler(sh)
-    log.info("stage %s key %s profile %s", st.name, spec["key"], spec["profile"])
+    log.info("stage %s key %s profile %s", st.name, job.key, job.profile)
     ctx = Context(
         name=st.name,
         item=st.item,
-        root=spec["root"],
-        out=spec["out"],
-        params=spec["params"],
-        inputs=spec["inputs"],
-        upstream=spec.get("upstream"),
-        deps=spec["deps"],
-        profile=spec["profile"],
+        root=job.root,
+        out=job.out,
+        params=job.params,
+        inputs=job.inputs,
+        upstream=job.upstream,
+        deps=job.deps,
+        profile=job.profile,
         log=log,
-        executor_url=spec["executor"],
-        workers=spec["workers"],
+        executor_url=job.executor,
+        workers=job.workers,
     )
     result: dict[str, Any]
     try:
@@ -151,7 +154,7 @@ def child_main(conn: Any, spec: dict[str, Any]) -> None:
         ctx.close()
         metrics = ctx._metrics
         if metrics:
-            with open(Path(spec["out"]) / METRICS_FILE, "w") as f:
+            with open(job.out / METRICS_FILE, "w") as f:
                 json.dump(metrics, f, sort_keys=True, indent=1, default=float)
                 f.write("\n")
         result = {"ok": True, "metrics": json.loads(json.dumps(metrics, default=float))}
@@ -161,7 +164,7 @@ def child_main(conn: Any, spec: dict[str, Any]) -> None:
         named = isinstance(e, MFMError) or getattr(e, "named_error", False)
         log.error("stage %s failed:\n%s", st.name, traceback.format_exc(),
                   extra={"file_only": named})
-        result = {"ok": False, "error": f"{type(e).__name__}: {e}"}
+        result = {"ok": False, "error": disk_full(e, job) or f"{type(e).__name__}: {e}"}
     finally:
         try:
             ctx.close()

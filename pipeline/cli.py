@@ -107,6 +107,8 @@ def _fmt_s(x: float | None) -> str:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
+    from .states import Result
+
     eng = _engine(args, lock_defaults=False, executor=args.executor, workers=args.workers,
                   checksum=args.checksum)
     extra = f", --set {' '.join(args.overrides)}" if args.overrides else ""
@@ -118,7 +120,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         print(f"\n{'stage':<{w}}  {'result':<10}  {'wall':>9}  {'peak MB':>8}")
         for o in rep.outcomes:
             peak = f"{o.peak_mb:.0f}" if o.peak_mb is not None else "-"
-            wall = _fmt_s(o.wall_s) if o.result in ("ran", "failed") else "-"
+            wall = _fmt_s(o.wall_s) if o.result in (Result.RAN, Result.FAILED) else "-"
             print(f"{o.name:<{w}}  {o.result:<10}  {wall:>9}  {peak:>8}")
         counts: dict[str, int] = {}
         for o in rep.outcomes:
@@ -133,7 +135,9 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 
 def cmd_status(args: argparse.Namespace) -> int:
-    from .runner import BLOCKED, FROZEN, UP_TO_DATE
+    from .states import State
+
+    BLOCKED, FROZEN, UP_TO_DATE = State.BLOCKED, State.FROZEN, State.UP_TO_DATE
 
     eng = _engine(args, lock_defaults=True, checksum=args.checksum)
     decisions = eng.status(args.targets)
@@ -148,7 +152,7 @@ def cmd_status(args: argparse.Namespace) -> int:
             elif d.state == BLOCKED:
                 print(f"stale   {d.name}: {'; '.join(d.reasons)}")
             elif d.state not in (UP_TO_DATE, FROZEN):
-                how = " (restorable from the run-cache)" if d.state == "restore" else ""
+                how = " (restorable from the run-cache)" if d.state == State.RESTORE else ""
                 print(f"stale   {d.name}: {'; '.join(d.reasons)}{how}")
         n = len(decisions)
         print(f"{n - len(stale)} of {n} stages up to date" if stale
@@ -300,7 +304,10 @@ def cmd_gc(args: argparse.Namespace) -> int:
     with RunLock(layout):
         s = gc(layout, dry_run=args.dry_run)
     verb = "would remove" if args.dry_run else "removed"
-    print(f"gc: {verb} {s.entries} cache entries and {s.objects} objects ({_size(s.bytes)})")
+    for n in s.notes:
+        print(f"gc: {n}")
+    print(f"gc: {verb} {s.entries} cache entries and {s.objects} objects ({_size(s.bytes)}); "
+          f"kept every entry a lock, a view or a sweep variant references")
     if s.adopted:
         print(f"gc: {s.adopted} kept entries share the object store ({_size(s.saved)} of "
               f"duplicates freed)")
@@ -314,7 +321,8 @@ def cmd_push(args: argparse.Namespace) -> int:
     for n in s.notes:
         print(f"push: {n}")
     print(f"push: {s.entries} entries, {s.objects} objects sent ({_size(s.bytes)}), "
-          f"{s.skipped} already there")
+          f"{s.skipped} already there (hash-checked)"
+          + (f", {s.healed} corrupt on the remote and sent again" if s.healed else ""))
     return 0
 
 
@@ -415,7 +423,9 @@ def main(argv: list[str] | None = None) -> int:
 
         if e.errno not in (errno.EROFS, errno.EACCES, errno.EPERM, errno.ENOSPC):
             raise
-        print(f"mfm: {e.filename or ''}: {e.strerror}", file=sys.stderr)
+        hint = "; free space on that disk and rerun" if e.errno == errno.ENOSPC else ""
+        print(f"mfm: {e.filename or 'a write in the workspace'}: {e.strerror}{hint}",
+              file=sys.stderr)
         return 2
 
 

@@ -100,7 +100,7 @@ _LIMITER: list[Any] = []
 
 def _worker_init(threads: int, parent_pid: int | None = None) -> None:
     """A ``ctx.map`` pool worker: dies with the stage process, runs ``threads`` threads."""
-    from .child import die_with_parent, limit_threads
+    from .process import die_with_parent, limit_threads
 
     die_with_parent(parent_pid)
     _LIMITER.append(limit_threads(threads))

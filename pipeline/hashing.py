@@ -35,7 +35,7 @@ if TYPE_CHECKING:
 
 ENGINE_DIR = Path(__file__).resolve().parent
 #: Engine modules whose code shapes stage outputs: part of every stage's key.
-ENGINE_OUTPUT_FILES = ("child.py", "context.py")
+ENGINE_OUTPUT_FILES = ("child.py", "context.py", "process.py")
 
 
 def sha256_file(path: str | os.PathLike[str]) -> str:
@@ -83,6 +83,10 @@ class StatCache:
             tmp.write_text(json.dumps({"version": self.VERSION, "entries": self.entries}))
             os.replace(tmp, self.path)
         except OSError as e:
+            try:
+                tmp.unlink(missing_ok=True)
+            except OSError:
+                pass
             if not self.warned:
                 import sys
 

@@ -42,16 +42,66 @@ def read_lock(path: Path) -> dict[str, Any]:
     if doc.get("version", LOCK_VERSION) != LOCK_VERSION:
         raise MFMError(f"{path}: lock version {doc.get('version')!r}, this mfm reads version "
                        f"{LOCK_VERSION}; {hint}")
+    for name, entry in stages.items():
+        problem = entry_problem(entry)
+        if problem:
+            raise MFMError(f"{path}: stage {name!r}: {problem}; {hint}")
     return doc
 
 
+def _hex(v: Any, lengths: tuple[int, ...]) -> bool:
+    return (isinstance(v, str) and len(v) in lengths
+            and all(c in "0123456789abcdef" for c in v))
+
+
+#: Every field of a lock entry: its type (None allowed where a frozen raw output has none).
+_FIELDS: dict[str, tuple[type | tuple[type, ...], bool]] = {
+    "params": (dict, False), "inputs": (dict, False), "deps": (dict, False),
+    "code": (dict, False), "metrics": (dict, False), "outputs_declared": (list, False),
+    "recording": (bool, False), "restored": (bool, False), "profile": (str, True),
+    "ran_at": (str, True), "env": (dict, True), "recorded": (dict, True),
+    "wall_time_s": ((int, float), True), "peak_memory_mb": ((int, float), True),
+}
+
+
+def entry_problem(entry: dict[str, Any]) -> str | None:
+    """What is wrong with one stage's lock entry, in full (None when nothing is): the key a
+    32-digit hex string (None for raw data this pipeline did not record), every output a
+    SHA-256 and a size, the outputs hash a SHA-256, every other field of its type. A lock that
+    passed this is safe to plan, gc and push with."""
+    if "key" not in entry:
+        return "no \"key\""
+    if entry["key"] is not None and not _hex(entry["key"], (32,)):
+        return (f"key = {entry['key']!r}: expected 32 hex digits (or null for raw data kept as "
+                f"given)")
+    for rel, info in entry.get("outputs", {}).items():
+        if not (isinstance(info, dict) and _hex(info.get("hash"), (64,))
+                and isinstance(info.get("size"), int) and not isinstance(info.get("size"), bool)
+                and info["size"] >= 0):
+            return (f"output {rel!r} = {info!r}: expected {{\"hash\": 64 hex digits, "
+                    f"\"size\": bytes}}")
+    if "outputs_hash" in entry and not _hex(entry["outputs_hash"], (64,)):
+        return f"outputs_hash = {entry['outputs_hash']!r}: expected 64 hex digits"
+    for key, (typ, nullable) in _FIELDS.items():
+        if key in entry and not (isinstance(entry[key], typ) or (nullable and entry[key] is None)):
+            want = typ.__name__ if isinstance(typ, type) else " or ".join(t.__name__ for t in typ)
+            return f"{key} = {entry[key]!r}: expected {want}{' or null' if nullable else ''}"
+    return None
+
+
 def write_json_atomic(path: Path, doc: Any) -> None:
+    """Write beside and rename: the file is the old one or the new one, never half of either.
+    A failed write (a full disk) leaves no temporary file and names ``path``."""
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    with open(tmp, "w") as f:
-        json.dump(doc, f, sort_keys=True, indent=1)
-        f.write("\n")
-    os.replace(tmp, path)
+    text = json.dumps(doc, sort_keys=True, indent=1) + "\n"
+    try:
+        with open(tmp, "w") as f:
+            f.write(text)
+        os.replace(tmp, path)
+    except OSError as e:
+        tmp.unlink(missing_ok=True)
+        raise OSError(e.errno, e.strerror, str(path)) from None
 
 
 def _version(dist: str) -> str | None:

@@ -289,6 +289,38 @@ class Params:
         return dict(sorted(out.items()))
 
 
+def duplicate_key(text: str) -> tuple[str, int, int] | None:
+    """The first dotted key a TOML text sets twice, with the two line numbers (tomllib says
+    only "Cannot overwrite a value" and where). Reads ``[table]`` headers and ``key = value``
+    lines; multi-line values and inline tables are skipped."""
+    import re
+
+    seen: dict[str, int] = {}
+    table = ""
+    in_string = False
+    for n, line in enumerate(text.splitlines(), start=1):
+        if line.count('"""') % 2 or line.count("'''") % 2:
+            in_string = not in_string
+            continue
+        if in_string:
+            continue
+        s = line.split("#", 1)[0].strip() if '"' not in line.split("#", 1)[0] else line.strip()
+        m = re.fullmatch(r"\[\s*([A-Za-z0-9_.\-\s\"]+?)\s*\]", s)
+        if m:
+            table = m.group(1).replace('"', "").replace(" ", "")
+            if table in seen:
+                return table, seen[table], n
+            seen[table] = n
+            continue
+        m = re.match(r"([A-Za-z0-9_\-\.\"]+)\s*=", s)
+        if m:
+            key = (table + "." if table else "") + m.group(1).replace('"', "")
+            if key in seen:
+                return key, seen[key], n
+            seen[key] = n
+    return None
+
+
 def load_params(
     path: Path, profile: str | None = None, overrides: list[str] | dict[str, Any] | None = None
 ) -> Params:
@@ -299,7 +331,10 @@ def load_params(
     except FileNotFoundError:
         raise MFMError(f"{path}: not found (the workspace needs a params.toml)") from None
     except tomllib.TOMLDecodeError as e:
-        raise MFMError(f"{path}: not valid TOML: {e}") from None
+        dup = duplicate_key(path.read_text(errors="replace"))
+        raise MFMError(f"{path}: not valid TOML: {e}"
+                       + (f" (the key {dup[0]!r} is set twice: lines {dup[1]} and {dup[2]})"
+                          if dup else "")) from None
     config = doc.pop("mfm", {})
     profiles = doc.pop("profile", {})
     base = {**ENGINE_DEFAULTS, **flatten(doc)}
@@ -322,6 +357,9 @@ def load_params(
         parsed = {}
         for text in overrides:
             key, value = parse_override(text)
+            if key in parsed:
+                raise MFMError(f"--set {key} is given twice ({raw[key]} and "
+                               f"{text.split('=', 1)[1].strip()}): say which one you mean")
             parsed[key], raw[key] = value, text.split("=", 1)[1].strip()
         overrides = parsed
     overrides = dict(overrides or {})

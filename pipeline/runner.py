@@ -15,7 +15,6 @@ keeps nothing of the stages that were running.
 
 from __future__ import annotations
 
-import json
 import os
 import sys
 import time
@@ -39,45 +38,13 @@ from .hashing import (
 from .lockfile import LOCK_VERSION, environment, read_lock, write_json_atomic
 from .params import Params, load_params
 from .registry import Stage, expand, load_declarations
+from .runcache import RunCache
 from .scheduler import Scheduler
-from .store import adopt
+from .states import Decision, Outcome, Result, RunReport, State
 from .workspace import Layout, RunLock, make_writable_and_remove, stop_on_signals
 
-UP_TO_DATE, FROZEN, RESTORE, RUN, BLOCKED = "up to date", "frozen", "restore", "run", "blocked"
-
-
-class Decision:
-    """What a stage needs: its state (UP_TO_DATE ... BLOCKED), why, and its key."""
-
-    __slots__ = ("name", "state", "reasons", "key", "parts")
-
-    def __init__(self, name: str, state: str, reasons: list[str] | None = None,
-                 key: str | None = None, parts: dict[str, Any] | None = None):
-        self.name, self.state, self.reasons = name, state, reasons or []
-        self.key, self.parts = key, parts or {}
-
-
-class Outcome:
-    """What happened to a stage in a run: ran, restored, up to date, frozen, failed, skipped,
-    would run, would restore."""
-
-    __slots__ = ("name", "result", "wall_s", "peak_mb", "detail")
-
-    def __init__(self, name: str, result: str, wall_s: float = 0.0,
-                 peak_mb: float | None = None, detail: str = ""):
-        self.name, self.result, self.wall_s = name, result, wall_s
-        self.peak_mb, self.detail = peak_mb, detail
-
-
-class RunReport:
-    __slots__ = ("outcomes", "failed", "wall_s")
-
-    def __init__(self, outcomes: list[Outcome], failed: list[str], wall_s: float):
-        self.outcomes, self.failed, self.wall_s = outcomes, failed, wall_s
-
-    @property
-    def ok(self) -> bool:
-        return not self.failed
+UP_TO_DATE, FROZEN, RESTORE, RUN, BLOCKED = (State.UP_TO_DATE, State.FROZEN, State.RESTORE,
+                                             State.RUN, State.BLOCKED)
 
 
 def declared_match(rel: str, outputs: list[str]) -> bool:
@@ -117,15 +84,20 @@ class Engine:
         decls = load_declarations(layout.root, modules)
         self.graph: Graph = build_graph(expand(decls, self.params.values))
         self.cache = StatCache(layout.stat_cache, trust=not checksum)
+        self.runcache = RunCache(layout.cache, self.cache)
         self.code = CodeHasher(layout.root, self.cache)
         self.executor = executor
         self.workers = workers or os.cpu_count() or 1
         self.echo = echo or (lambda msg: print(msg, file=sys.stderr, flush=True))
-        # Filled as stages are decided or finished: the identity of each stage's outputs, and
-        # where a downstream stage reads them. The first value set wins, so `mfm verify` can pin
-        # every stage's inputs to the recorded ones.
+        # What is known of each stage's outputs in this run: their identity, and where a
+        # downstream stage reads them. Written only by ``record`` (a decision, or a stage that
+        # ran or was restored) and ``pin`` (`mfm verify`: the verified run's inputs, which
+        # nothing in the run may replace).
         self.outputs_hash: dict[str, str] = {}
         self.input_dirs: dict[str, Path] = {}
+        self.pinned: set[str] = set()
+        # damaged run-cache entries already named in this run (said once each)
+        self._named_damage: set[str] = set()
         # the lock whose records a stage is told of its inputs (upstream_record): this run's,
         # or for `mfm verify` the workspace's, so that a rerun sees what the run it checks saw
         self.pinned_lock: dict[str, Any] | None = None
@@ -171,35 +143,37 @@ class Engine:
     def key_of(parts: dict[str, Any]) -> str:
         return sha256_json(parts)[:32]
 
-    # -- checks -----------------------------------------------------------------------------
-    def _compare(self, folder: Path, expected: dict[str, Any]) -> list[str]:
-        """Differences between the files in ``folder`` and a recorded manifest."""
-        if not folder.is_dir():
-            return [f"outputs missing ({folder} is gone)"]
-        now = manifest(folder, None, self.cache)
-        problems = [f"output missing: {r}" for r in sorted(set(expected) - set(now))]
-        problems += [f"unexpected file in output: {r}" for r in sorted(set(now) - set(expected))]
-        problems += [
-            f"output modified: {r}"
-            for r, e in now.items()
-            if r in expected and e["hash"] != expected[r]["hash"]
-        ]
-        return problems
+    # -- what is known of outputs -----------------------------------------------------------
+    def record(self, d: Decision) -> None:
+        """Take what a decision knows of a stage's outputs (their hash, their folder) as this
+        run's, unless the stage is pinned."""
+        if d.name in self.pinned:
+            return
+        if d.outputs_hash is not None:
+            self.outputs_hash[d.name] = d.outputs_hash
+        if d.input_dir is not None:
+            self.input_dirs[d.name] = d.input_dir
 
-    def cache_entry_valid(self, key: str) -> bool:
-        meta_path = self.layout.cache / f"{key}.json"
-        folder = self.layout.cache / key
-        if not (meta_path.is_file() and folder.is_dir()):
-            return False
-        try:
-            meta = json.loads(meta_path.read_text())
-        except ValueError:
-            return False
-        return not self._compare(folder, meta["outputs"])
+    def pin(self, name: str, outputs_hash: str, input_dir: Path) -> None:
+        """Fix a stage's outputs for this engine (verify: the inputs the lock records)."""
+        self.outputs_hash[name], self.input_dirs[name] = outputs_hash, input_dir
+        self.pinned.add(name)
 
     def _view_ok(self, name: str, key: str) -> bool:
         view = self.layout.view(name)
         return view.is_symlink() and os.readlink(view) == f"cache/{key}"
+
+    def _cached(self, name: str, key: str) -> tuple[dict[str, Any] | None, list[str]]:
+        """The run-cache entry of ``key`` when it is whole; else None and, for a damaged one,
+        the reason (said once per run: it is treated as absent, never trusted)."""
+        meta, problem = self.runcache.check(key)
+        if meta is not None or problem == "missing":
+            return meta, []
+        why = f"run-cache entry {key} {problem}: treated as absent"
+        if key not in self._named_damage:
+            self._named_damage.add(key)
+            self.echo(f"  {name}: {why}")
+        return None, [why]
 
     def _why(self, entry: dict[str, Any] | None, parts: dict[str, Any]) -> list[str]:
         if entry is None:
@@ -253,6 +227,8 @@ class Engine:
 
     # -- decisions --------------------------------------------------------------------------
     def decide(self, st: Stage, force: bool = False) -> Decision:
+        """What ``st`` needs now, and what is known of its outputs (``Decision``); nothing of
+        the engine's state changes (``record`` takes the decision)."""
         blocked = [u for u in st.upstream if u not in self.outputs_hash]
         if blocked:
             return Decision(st.name, BLOCKED, [f"input {u} is stale" for u in blocked])
@@ -260,55 +236,66 @@ class Engine:
         parts = self.key_parts(st)
         key = self.key_of(parts)
         if st.recording:
-            self.input_dirs.setdefault(st.name, self.layout.raw)
-            files, missing = self._raw_outputs(st)
-            if force:
-                return Decision(st.name, RUN, ["forced: re-record raw data"], key, parts)
-            if missing:
-                return Decision(
-                    st.name, RUN, [f"raw output missing: {m}" for m in missing], key, parts
-                )
-            now = manifest(self.layout.raw, files, self.cache)
-            self.outputs_hash.setdefault(st.name, tree_hash(now))
-            notes = []
-            recorded = _recorded(entry)
-            changes = raw_changes(recorded, now)
-            if changes:
-                shown = ", ".join(changes[:3]) + (f" and {len(changes) - 3} more"
-                                                  if len(changes) > 3 else "")
-                notes.append(f"raw data differ from what this pipeline recorded ({shown}; "
-                             f"kept as given)")
-            elif recorded is None:
-                notes.append("raw data not recorded by this pipeline (kept as given)")
-            elif recorded["key"] != key:
-                notes.append("recorded with other code or params; frozen (--force to re-record)")
-            if entry is not None and entry.get("outputs_hash") != self.outputs_hash[st.name] \
-                    and not changes:
-                notes.append("raw data differ from the lock (new logs?)")
-            return Decision(st.name, FROZEN, notes, key, parts)
-        self.input_dirs.setdefault(st.name, self.layout.cache / key)
+            return self._decide_recording(st, entry, parts, key, force)
+
+        def decision(state: State, reasons: list[str], outputs_hash: str | None = None):
+            return Decision(st.name, state, reasons, key, parts, outputs_hash,
+                            self.layout.cache / key)
+
         if force:
-            return Decision(st.name, RUN, ["forced"], key, parts)
+            return decision(RUN, ["forced"])
         if st.always_changed:
-            return Decision(st.name, RUN, ["always changed"], key, parts)
+            return decision(RUN, ["always changed"])
         if entry is not None and entry.get("key") == key:
-            problems = self._compare(self.layout.cache / key, entry["outputs"])
+            problems = self.runcache.compare(self.layout.cache / key, entry["outputs"])
             if not problems and self._view_ok(st.name, key):
-                self.outputs_hash.setdefault(st.name, entry["outputs_hash"])
-                return Decision(st.name, UP_TO_DATE, [], key, parts)
-            if not problems:
-                return Decision(st.name, RESTORE, [f"view artifacts/{st.name} missing"], key, parts)
-            return Decision(st.name, RUN, problems, key, parts)
-        reasons = self._why(entry, parts)
-        if self.cache_entry_valid(key):
-            return Decision(st.name, RESTORE, reasons, key, parts)
-        return Decision(st.name, RUN, reasons, key, parts)
+                return decision(UP_TO_DATE, [], entry["outputs_hash"])
+            if problems:
+                return decision(RUN, problems)
+            reasons = [f"view artifacts/{st.name} missing"]
+        else:
+            reasons = self._why(entry, parts)
+        meta, damage = self._cached(st.name, key)
+        if meta is not None:
+            return decision(RESTORE, reasons, RunCache.outputs_hash(meta))
+        return decision(RUN, reasons + damage)
+
+    def _decide_recording(self, st: Stage, entry: dict[str, Any] | None,
+                          parts: dict[str, Any], key: str, force: bool) -> Decision:
+        """A recording stage: re-recorded when forced or a raw output is missing, else frozen
+        (raw data are never replaced), with what differs from what this pipeline recorded."""
+        raw = self.layout.raw
+        files, missing = self._raw_outputs(st)
+        if force:
+            return Decision(st.name, RUN, ["forced: re-record raw data"], key, parts, None, raw)
+        if missing:
+            return Decision(st.name, RUN, [f"raw output missing: {m}" for m in missing], key,
+                            parts, None, raw)
+        files_now = manifest(raw, files, self.cache)
+        now = tree_hash(files_now)
+        notes = []
+        recorded = _recorded(entry)
+        changes = raw_changes(recorded, files_now)
+        if changes:
+            shown = ", ".join(changes[:3]) + (f" and {len(changes) - 3} more"
+                                              if len(changes) > 3 else "")
+            notes.append(f"raw data differ from what this pipeline recorded ({shown}; "
+                         f"kept as given)")
+        elif recorded is None:
+            notes.append("raw data not recorded by this pipeline (kept as given)")
+        elif recorded["key"] != key:
+            notes.append("recorded with other code or params; frozen (--force to re-record)")
+        if entry is not None and entry.get("outputs_hash") != now and not changes:
+            notes.append("raw data differ from the lock (new logs?)")
+        return Decision(st.name, FROZEN, notes, key, parts, now, raw)
 
     def status(self, targets: list[str] | None = None) -> list[Decision]:
         """What is stale and why, reading no file whose stat is unchanged."""
         out = []
         for name in self.graph.select(targets or []):
-            out.append(self.decide(self.graph.stages[name]))
+            d = self.decide(self.graph.stages[name])
+            self.record(d)
+            out.append(d)
         self.cache.save()
         return out
 
@@ -345,28 +332,58 @@ class Engine:
         self.lock["overrides"] = self.params.overrides
         write_json_atomic(self.layout.lock, self.lock)
 
-    def _relink(self, name: str, key: str) -> None:
+    def _relink(self, name: str, key: str) -> str | None:
+        """Point the view at ``key``; return what it pointed at before (None: nothing)."""
         view = self.layout.view(name)
         if view.exists() and not view.is_symlink():
             raise MFMError(f"{view} is a real folder, not the engine's view; move it away")
+        before = os.readlink(view) if view.is_symlink() else None
         tmp = view.with_name(f".{name}.{os.getpid()}.link")
         if tmp.is_symlink():
             tmp.unlink()
         os.symlink(f"cache/{key}", tmp)
         os.replace(tmp, view)
+        return before
 
-    def _restore(self, st: Stage, d: Decision) -> Outcome:
+    def _commit(self, st: Stage, key: str, entry: dict[str, Any]) -> None:
+        """The view at ``key`` and the lock entry, together: when the lock cannot be written
+        (a full disk), the view goes back to what it was, so the two never disagree."""
+        before = None if st.recording else self._relink(st.name, key)
+        old = self.lock["stages"].get(st.name)
+        self.lock["stages"][st.name] = entry
+        try:
+            self._write_lock()
+        except OSError:
+            if old is None:
+                self.lock["stages"].pop(st.name, None)
+            else:
+                self.lock["stages"][st.name] = old
+            if not st.recording:
+                view = self.layout.view(st.name)
+                if before is None:
+                    view.unlink(missing_ok=True)
+                else:
+                    tmp = view.with_name(f".{st.name}.{os.getpid()}.link")
+                    tmp.unlink(missing_ok=True)
+                    os.symlink(before, tmp)
+                    os.replace(tmp, view)
+            raise
+
+    def restore(self, st: Stage, d: Decision) -> Outcome:
+        """Make the run-cache entry of ``d.key`` the stage's current outputs."""
         assert d.key is not None
-        meta = json.loads((self.layout.cache / f"{d.key}.json").read_text())
-        self._relink(st.name, d.key)
-        self.lock["stages"][st.name] = self._lock_entry(
-            st, d, meta["outputs"], {k: meta[k] for k in ("metrics", "wall_time_s",
-                                                          "peak_memory_mb", "env", "ran_at")}
-        )
-        self.lock["stages"][st.name]["restored"] = True
-        self._write_lock()
-        self.outputs_hash.setdefault(st.name, tree_hash(meta["outputs"]))
-        return Outcome(st.name, "restored", detail="; ".join(d.reasons))
+        meta, problem = self.runcache.check(d.key)
+        if meta is None:        # gone or damaged since the decision
+            raise MFMError(f"stage {st.name}: run-cache entry {d.key} {problem}")
+        entry = self._lock_entry(st, d, meta["outputs"], {
+            k: meta.get(k) for k in ("metrics", "wall_time_s", "peak_memory_mb", "env",
+                                     "ran_at")})
+        entry["restored"] = True
+        self._commit(st, d.key, entry)
+        if st.name not in self.pinned:
+            self.outputs_hash[st.name] = RunCache.outputs_hash(meta)
+            self.input_dirs[st.name] = self.layout.cache / d.key
+        return Outcome(st.name, Result.RESTORED, detail="; ".join(d.reasons))
 
     def _install_raw(self, st: Stage, tmp: Path, files: list[str], forced: bool) -> None:
         """Move a recording's outputs into data_raw/, never replacing a file that is there.
@@ -389,8 +406,10 @@ class Engine:
             dst.parent.mkdir(parents=True, exist_ok=True)
             os.replace(src, dst)
 
-    def _finish(self, st: Stage, d: Decision, tmp: Path, result: dict[str, Any], wall: float,
-                forced: bool) -> Outcome:
+    def finish(self, st: Stage, d: Decision, tmp: Path, result: dict[str, Any], wall: float,
+               forced: bool) -> Outcome:
+        """A stage's process ended well: check its files against the declaration, install them
+        (the run-cache, or data_raw/ for a recording) and record the run in the lock."""
         assert d.key is not None
         files = walk_files(tmp)
         allowed = [*st.outputs, METRICS_FILE]
@@ -417,25 +436,17 @@ class Engine:
             rfiles, _missing = self._raw_outputs(st)
             outputs = manifest(self.layout.raw, rfiles, self.cache)
         else:
-            dest = self.layout.cache / d.key
-            if dest.exists():
-                make_writable_and_remove(dest)
-            dest.parent.mkdir(parents=True, exist_ok=True)
-            os.replace(tmp, dest)
-            for f in files:
-                os.chmod(dest / f, 0o444)
-            outputs = manifest(dest, files, self.cache)
-            adopt(self.layout.cache, dest, outputs, self.cache)  # each file stored once
-            write_json_atomic(self.layout.cache / f"{d.key}.json", {"outputs": outputs, **meta})
-            self._relink(st.name, d.key)
+            outputs = self.runcache.install(d.key, tmp, files, meta)
         entry = self._lock_entry(st, d, outputs, meta)
         if st.recording:  # what this pipeline wrote: recognised again if it is put back
             entry["recorded"] = {"key": d.key, "outputs": outputs,
                                  "outputs_hash": entry["outputs_hash"]}
-        self.lock["stages"][st.name] = entry
-        self._write_lock()
-        self.outputs_hash.setdefault(st.name, tree_hash(outputs))
-        return Outcome(st.name, "ran", wall, meta["peak_memory_mb"], "; ".join(d.reasons))
+        self._commit(st, d.key, entry)
+        if st.name not in self.pinned:
+            self.outputs_hash[st.name] = tree_hash(outputs)
+            self.input_dirs[st.name] = self.layout.raw if st.recording else \
+                self.layout.cache / d.key
+        return Outcome(st.name, Result.RAN, wall, meta["peak_memory_mb"], "; ".join(d.reasons))
 
     def run(
         self,
@@ -467,14 +478,14 @@ class Engine:
                 make_writable_and_remove(self.layout.tmp)  # left by a killed run: never trusted
             return Scheduler(self, names, forced, jobs, keep_going, dry_run).run(t0)
 
-    def _eta(self, names: list[str]) -> str:
+    def eta(self, names: list[str]) -> str:
         prev = [self.lock["stages"].get(n, {}).get("wall_time_s") for n in names]
         known = [p for p in prev if p]
         if not known:
             return ""
         return f", ETA ~{sum(known):.0f} s from the last run's times"
 
-    def _record_frozen(self, st: Stage, d: Decision) -> None:
+    def record_frozen(self, st: Stage, d: Decision) -> None:
         """Keep the lock's record of a frozen raw output in step with what is on disk.
 
         The entry names what the pipeline itself recorded (``recorded``): while the files on
@@ -483,7 +494,7 @@ class Engine:
         and it comes back as soon as the recorded files are put back.
         """
         entry = self.lock["stages"].get(st.name)
-        if entry is not None and entry.get("outputs_hash") == self.outputs_hash[st.name]:
+        if entry is not None and entry.get("outputs_hash") == d.outputs_hash:
             return
         files, _ = self._raw_outputs(st)
         outputs = manifest(self.layout.raw, files, self.cache)
@@ -524,4 +535,4 @@ def raw_changes(rec: dict[str, Any] | None, now: dict[str, Any]) -> list[str]:
     return out
 
 
-__all__ = ["Engine", "Decision", "Outcome", "RunReport", "build_graph"]
+__all__ = ["Engine", "Decision", "Outcome", "RunReport", "State", "Result", "build_graph"]

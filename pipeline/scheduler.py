@@ -4,8 +4,13 @@ A stage starts once every input it needs from this run is finished; up to ``jobs
 at once, each in a forked process (pipeline/child.py) writing into artifacts/tmp/. Restores and
 up-to-date stages are decided on the spot. A failure stops new starts (unless ``keep_going``)
 and skips what depends on it. Ctrl-C, SIGTERM or SIGHUP kill the running stages and remove
-their partial outputs. What a run decides and stores is the engine's (runner.py) and the
-run-cache's (store.py); this module only orders and supervises.
+their partial outputs.
+
+What a run decides and stores is the engine's (runner.py: ``decide``, ``record``, ``restore``,
+``finish``, ``record_frozen``) and the run-cache's (runcache.py); this module only orders and
+supervises, through those public methods. A dry run takes each decision as the run would:
+a restore's outputs hash comes from the run-cache entry's manifest, so its dependents are
+planned exactly as the real run will find them.
 """
 
 from __future__ import annotations
@@ -13,11 +18,16 @@ from __future__ import annotations
 import os
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from .child import child_main, preload
+from .child import Job, child_main, preload
 from .errors import MFMError
+from .states import Decision, Outcome, Result, RunReport, State
 from .workspace import make_writable_and_remove
+
+if TYPE_CHECKING:  # the engine is above this module: typed against, never imported
+    from .registry import Stage
+    from .runner import Engine
 
 
 class Running:
@@ -25,38 +35,30 @@ class Running:
 
     __slots__ = ("name", "proc", "tmp", "decision", "started", "conn")
 
-    def __init__(self, name: str, proc: Any, tmp: Path, decision: Any, conn: Any):
+    def __init__(self, name: str, proc: Any, tmp: Path, decision: Decision, conn: Any):
         self.name, self.proc, self.tmp, self.decision, self.conn = name, proc, tmp, decision, conn
         self.started = time.perf_counter()
 
 
-def spawn(engine, st, d) -> Running:
+def spawn(engine: Engine, st: Stage, d: Decision) -> Running:
     """Start ``st`` in a forked child process writing into a fresh folder under artifacts/tmp."""
     import multiprocessing
 
+    assert d.key is not None
     tmp = engine.layout.tmp / f"{st.name}-{d.key}-{os.getpid()}"
     if tmp.exists():
         make_writable_and_remove(tmp)
     tmp.mkdir(parents=True)
     engine.layout.logs.mkdir(parents=True, exist_ok=True)
-    spec = {
-        "stage": st,
-        "root": engine.layout.root,
-        "out": tmp,
-        "params": d.parts["params"],
-        "inputs": {u: engine.input_dirs[u] for u in st.upstream},
-        "upstream": {u: engine.upstream_record(u) for u in st.upstream},
-        "deps": engine.dep_paths(st),
-        "profile": engine.params.profile,
-        "log": engine.layout.log(st.name),
-        "key": d.key,
-        "executor": engine.executor,
-        "workers": engine.workers,
-        "engine_pid": os.getpid(),
-    }
+    job = Job(stage=st, root=engine.layout.root, out=tmp, params=d.parts["params"],
+              inputs={u: engine.input_dirs[u] for u in st.upstream},
+              upstream={u: engine.upstream_record(u) for u in st.upstream},
+              deps=engine.dep_paths(st), profile=engine.params.profile,
+              log=engine.layout.log(st.name), key=d.key, executor=engine.executor,
+              workers=engine.workers, engine_pid=os.getpid())
     ctx = multiprocessing.get_context("fork")
     parent_conn, child_conn = ctx.Pipe(duplex=False)
-    proc = ctx.Process(target=child_main, args=(child_conn, spec), name=f"mfm:{st.name}")
+    proc = ctx.Process(target=child_main, args=(child_conn, job), name=f"mfm:{st.name}")
     proc.start()
     child_conn.close()
     return Running(st.name, proc, tmp, d, parent_conn)
@@ -65,20 +67,18 @@ def spawn(engine, st, d) -> Running:
 class Scheduler:
     """One run over ``names`` (in topological order)."""
 
-    def __init__(self, engine, names: list[str], forced: set[str], jobs: int, keep_going: bool,
-                 dry_run: bool):
+    def __init__(self, engine: Engine, names: list[str], forced: set[str], jobs: int,
+                 keep_going: bool, dry_run: bool):
         self.eng, self.names, self.forced = engine, names, forced
         self.jobs, self.keep_going, self.dry_run = jobs, keep_going, dry_run
         self.pending = list(names)
         self.running: dict[Any, Running] = {}
-        self.outcomes: dict[str, Any] = {}
+        self.outcomes: dict[str, Outcome] = {}
         self.failed: list[str] = []
         self.stop = False
         self.counter = 0
 
-    def run(self, t0: float):
-        from .runner import RunReport
-
+    def run(self, t0: float) -> RunReport:
         preload()  # once here, not in every forked stage process
         try:
             self._loop()
@@ -110,36 +110,34 @@ class Scheduler:
                 self._reap(self.running.pop(sentinel))
 
     def _skip_pending(self, why: str) -> None:
-        from .runner import Outcome
-
         for name in self.pending:
-            self.outcomes[name] = Outcome(name, "skipped", detail=why)
+            self.outcomes[name] = Outcome(name, Result.SKIPPED, detail=why)
         self.pending = []
 
-    def _waits(self, st) -> bool:
+    def _waits(self, st: Stage) -> bool:
         """An input of ``st`` is still to run (or running) in this run."""
         busy = self.pending + [r.name for r in self.running.values()]
         return any(u in busy for u in st.upstream if u in self.names)
 
     def _launch_some(self) -> bool:
         """One pass over the pending stages; True when something was decided or started."""
-        from .runner import Outcome
-
         stages = self.eng.graph.stages
         launched = False
         for name in list(self.pending):
             st = stages[name]
             bad = [u for u in st.upstream if u in self.failed or (
-                u in self.outcomes and self.outcomes[u].result == "skipped")]
+                u in self.outcomes and self.outcomes[u].result == Result.SKIPPED)]
             if bad:
                 self.pending.remove(name)
-                self.outcomes[name] = Outcome(name, "skipped", detail=f"input {bad[0]} failed")
+                self.outcomes[name] = Outcome(name, Result.SKIPPED,
+                                              detail=f"input {bad[0]} failed")
                 continue
             if self._waits(st):
                 continue
             if self.dry_run and any(u not in self.eng.outputs_hash for u in st.upstream):
                 self.pending.remove(name)
-                self.outcomes[name] = Outcome(name, "would run", detail="an input will rerun")
+                self.outcomes[name] = Outcome(name, Result.WOULD_RUN,
+                                              detail="an input will rerun")
                 self.eng.echo(f"would run     {name}: an input will rerun")
                 continue
             if len(self.running) >= self.jobs:
@@ -150,39 +148,38 @@ class Scheduler:
             launched = True
         return launched
 
-    def _take(self, st) -> None:
+    def _take(self, st: Stage) -> None:
         """Decide ``st`` and act on it: nothing, a restore, a dry-run line, or a process."""
-        from .runner import FROZEN, RESTORE, UP_TO_DATE, Outcome
-
         eng, name = self.eng, st.name
         d = eng.decide(st, force=name in self.forced)
+        eng.record(d)
         why = "; ".join(d.reasons)
-        if d.state in (UP_TO_DATE, FROZEN):
-            self.outcomes[name] = Outcome(name, d.state, detail=why)
+        if d.state in (State.UP_TO_DATE, State.FROZEN):
+            self.outcomes[name] = Outcome(name, Result(d.state), detail=why)
             if st.recording and not self.dry_run:
-                eng._record_frozen(st, d)
+                eng.record_frozen(st, d)
             return
         if self.dry_run:
-            verb = "would restore" if d.state == RESTORE else "would run"
+            verb = Result.WOULD_RESTORE if d.state == State.RESTORE else Result.WOULD_RUN
             self.outcomes[name] = Outcome(name, verb, detail=why)
-            if d.state == RESTORE:
-                eng.outputs_hash[name] = "?"  # lets the dry run go on downstream
             eng.echo(f"{verb:13} {name}: {why}")
             return
         total = len(self.names)
-        if d.state == RESTORE:
-            self.outcomes[name] = eng._restore(st, d)
+        if d.state == State.RESTORE:
+            try:
+                self.outcomes[name] = eng.restore(st, d)
+            except (MFMError, OSError) as e:
+                self._fail(name, 0.0, f"could not restore it: {_what(e)}")
+                return
             eng.echo(f"[{self.counter}/{total}] restored {name} from the run-cache")
             return
         eng.echo(f"[{self.counter}/{total}] running {name}: {why}"
-                 f"{eng._eta(self.pending + [name])}")
+                 f"{eng.eta(self.pending + [name])}")
         r = spawn(eng, st, d)
         self.running[r.proc.sentinel] = r
 
     def _reap(self, r: Running) -> None:
         """A stage process ended: store its outputs, or record the failure."""
-        from .runner import Outcome
-
         eng, name = self.eng, r.name
         r.proc.join()
         wall = time.perf_counter() - r.started
@@ -201,16 +198,32 @@ class Scheduler:
                 err = result.get("error") or f"exit code {r.proc.exitcode}"
         else:
             try:
-                self.outcomes[name] = eng._finish(eng.graph.stages[name], r.decision, r.tmp,
-                                                  result, wall, name in self.forced)
+                self.outcomes[name] = eng.finish(eng.graph.stages[name], r.decision, r.tmp,
+                                                 result, wall, name in self.forced)
                 eng.echo(f"  done {name} in {wall:.2f} s")
             except MFMError as e:
                 err = str(e)
+            except OSError as e:        # a full disk while storing: the run-cache is intact
+                err = f"could not store its outputs: {_what(e)}"
         if err is not None:
             if r.tmp.exists():
                 make_writable_and_remove(r.tmp)
-            self.failed.append(name)
-            self.outcomes[name] = Outcome(name, "failed", wall, detail=err)
-            eng.echo(f"stage {name} failed: {err}\n  log: {eng.layout.log(name)}")
-            if not self.keep_going:
-                self.stop = True
+            self._fail(name, wall, err)
+
+    def _fail(self, name: str, wall: float, err: str) -> None:
+        self.failed.append(name)
+        self.outcomes[name] = Outcome(name, Result.FAILED, wall, detail=err)
+        self.eng.echo(f"stage {name} failed: {err}\n  log: {self.eng.layout.log(name)}")
+        if not self.keep_going:
+            self.stop = True
+
+
+def _what(e: BaseException) -> str:
+    """An error as a user reads it: the file it concerns and what went wrong."""
+    import errno
+
+    if isinstance(e, OSError):
+        hint = ("; free space on that disk and rerun (the lock and the views still agree)"
+                if e.errno == errno.ENOSPC else "")
+        return f"{e.filename or 'a file of the workspace'}: {e.strerror or e}{hint}"
+    return str(e)

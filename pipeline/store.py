@@ -21,7 +21,7 @@ keys/<key>.json; a recording stage's raw outputs are pushed too (keys/<key>.json
 
 from __future__ import annotations
 
-import json
+import errno
 import os
 import shutil
 from dataclasses import dataclass, field
@@ -29,55 +29,11 @@ from pathlib import Path
 from typing import Any
 
 from .errors import MFMError
-from .hashing import sha256_file, tree_hash
+from .hashing import sha256_file
 from .lockfile import write_json_atomic
+from .runcache import OBJECTS, RunCache, adopt, link_or_copy, object_path, read_meta
+from .states import State
 from .workspace import Layout, make_writable_and_remove
-
-OBJECTS = "objects"
-
-
-def object_path(root: Path, digest: str) -> Path:
-    return root / OBJECTS / digest[:2] / digest
-
-
-def _link_or_copy(src: Path, dst: Path) -> None:
-    tmp = dst.with_name(f".{dst.name}.{os.getpid()}.tmp")
-    tmp.unlink(missing_ok=True)
-    try:
-        os.link(src, tmp)
-    except OSError:            # another file system, or no hard links: a copy
-        shutil.copyfile(src, tmp)
-    os.replace(tmp, dst)
-
-
-def adopt(cache_dir: Path, folder: Path, outputs: dict[str, dict[str, Any]], stat_cache=None,
-          verify: bool = False) -> int:
-    """Store each file of a finished entry once: link it into objects/, or replace it by a link
-    to the object already there. Returns the bytes saved. ``verify``: hash a file before it
-    becomes an object (an entry written before the object store; a file that no longer matches
-    its manifest is left alone, and the engine reruns its stage)."""
-    import time
-
-    saved = 0
-    for rel, info in outputs.items():
-        path = folder / rel
-        if not path.is_file():
-            continue
-        obj = object_path(cache_dir, info["hash"])
-        if obj.exists() and obj.stat().st_size == info["size"]:
-            if os.path.samefile(obj, path):
-                continue
-            _link_or_copy(obj, path)
-            saved += info["size"]
-            if stat_cache is not None:
-                stat_cache.put(os.path.abspath(path), os.stat(path), time.time_ns(), info["hash"])
-        else:
-            if verify and sha256_file(path) != info["hash"]:
-                continue
-            obj.parent.mkdir(parents=True, exist_ok=True)
-            _link_or_copy(path, obj)
-        os.chmod(obj, 0o444)
-    return saved
 
 
 def lock_files(layout: Layout) -> list[Path]:
@@ -89,16 +45,35 @@ def lock_files(layout: Layout) -> list[Path]:
     return out
 
 
+def view_keys(layout: Layout) -> set[str]:
+    """Keys of the cache entries the views point at: artifacts/<stage> and every sweep
+    variant's views are links ``cache/<key>``."""
+    folders = [layout.artifacts]
+    sweeps = layout.artifacts / "sweeps"
+    if sweeps.is_dir():
+        folders += sorted(p.parent for p in sweeps.rglob("cache") if p.is_symlink())
+    keys = set()
+    for folder in folders:
+        for p in folder.iterdir() if folder.is_dir() else ():
+            if p.is_symlink():
+                target = os.readlink(p)
+                if target.startswith("cache/"):
+                    keys.add(target.split("/", 1)[1])
+    return keys
+
+
 def referenced(layout: Layout) -> tuple[set[str], dict[str, dict]]:
-    """Keys of cache entries the locks reference, and the recorded raw outputs by key."""
+    """Keys of cache entries the locks reference, and the recorded raw outputs by key. Every
+    lock is read and validated in full (lockfile.read_lock): gc and push need all of them."""
+    from .lockfile import read_lock
+
     keys: set[str] = set()
     raw: dict[str, dict] = {}
     for lf in lock_files(layout):
         try:
-            stages = json.loads(lf.read_text()).get("stages", {})
-        except (OSError, ValueError) as e:
-            raise MFMError(f"{lf}: cannot read the lock ({e}); gc and push need every lock"
-                           ) from None
+            stages = read_lock(lf)["stages"]
+        except MFMError as e:
+            raise MFMError(f"{e} (gc and push need every lock)") from None
         for entry in stages.values():
             if entry.get("recording"):
                 if entry.get("key") and entry.get("outputs"):
@@ -114,28 +89,29 @@ class Summary:
     objects: int = 0
     bytes: int = 0
     skipped: int = 0
+    healed: int = 0             # push: remote objects found corrupt and sent again
     adopted: int = 0            # gc: kept entries linked into the object store
     saved: int = 0              # gc: bytes those links freed (duplicates across entries)
     notes: list[str] = field(default_factory=list)
 
 
-def _entries(cache: Path) -> list[str]:
-    if not cache.is_dir():
-        return []
-    names = set()
-    for p in cache.iterdir():
-        if p.name == OBJECTS or p.name.startswith("."):
-            continue
-        names.add(p.name.removesuffix(".json"))
-    return sorted(names)
-
-
 def gc(layout: Layout, dry_run: bool = False) -> Summary:
-    """Remove unreferenced entries, then unlinked objects (see the module docstring)."""
+    """Remove unreferenced entries, then unlinked objects (see the module docstring). Nothing a
+    lock, a view or a sweep variant references is removed, and without a workspace lock that
+    references any entry gc refuses: the lock is what says which entries are current."""
     cache = layout.cache
     keys, _raw = referenced(layout)
+    entries = RunCache(cache, None).keys()
+    if entries and (not layout.lock.is_file() or not keys & set(entries)):
+        why = ("there is no lock (artifacts/mfm.lock)" if not layout.lock.is_file() else
+               "the lock references none of them")
+        raise MFMError(f"gc: {why}, so it cannot tell current run-cache entries from old ones "
+                       f"and would remove all {len(entries)}; nothing removed. Rebuild the "
+                       f"lock first: `mfm run` restores every stage from the run-cache in "
+                       f"seconds, then `mfm gc`")
+    keys |= view_keys(layout)
     out = Summary()
-    for name in _entries(cache):
+    for name in entries:
         if name in keys:
             continue
         folder, meta = cache / name, cache / f"{name}.json"
@@ -149,10 +125,13 @@ def gc(layout: Layout, dry_run: bool = False) -> Summary:
     # objects no entry links (after the removals; in a dry run: those only removed entries link)
     kept_hashes: set[str] = set()
     for k in keys:
-        try:
-            outputs = json.loads((cache / f"{k}.json").read_text())["outputs"]
-        except (OSError, ValueError, KeyError):
+        meta, problem = read_meta(cache / f"{k}.json")
+        if meta is None:
+            if problem != "missing":
+                out.notes.append(f"entry {k}: its metadata {problem}: kept, and its objects "
+                                 f"with it (a run reruns its stage)")
             continue
+        outputs = meta["outputs"]
         kept_hashes |= {v["hash"] for v in outputs.values()}
         if not dry_run and (cache / k).is_dir():   # entries from before the object store
             out.saved += adopt(cache, cache / k, outputs, verify=True)
@@ -185,10 +164,27 @@ def _remote(url: str | Path) -> Path:
 
 
 def _put(src: Path, dst: Path) -> None:
-    dst.parent.mkdir(parents=True, exist_ok=True)
+    """Copy a file to the remote under a temporary name, renamed when complete; a failure
+    (a full or read-only remote) names the remote file and leaves no part behind."""
     tmp = dst.with_name(f".{dst.name}.{os.getpid()}.part")
-    shutil.copyfile(src, tmp)
-    os.replace(tmp, dst)
+    try:
+        dst.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(src, tmp)
+        os.replace(tmp, dst)
+    except OSError as e:
+        tmp.unlink(missing_ok=True)
+        raise MFMError(f"push: cannot write {dst} on the remote: {e.strerror or e}"
+                       + (" (the remote is full)" if e.errno == errno.ENOSPC else "")
+                       + "; what was sent before is complete, nothing half-written was left"
+                       ) from None
+
+
+def _put_json(dst: Path, doc: Any) -> None:
+    try:
+        write_json_atomic(dst, doc)
+    except OSError as e:
+        raise MFMError(f"push: cannot write {dst} on the remote: {e.strerror or e}"
+                       + (" (the remote is full)" if e.errno == errno.ENOSPC else "")) from None
 
 
 def push(layout: Layout, remote: str | Path) -> Summary:
@@ -197,13 +193,16 @@ def push(layout: Layout, remote: str | Path) -> Summary:
     rem.mkdir(parents=True, exist_ok=True)
     keys, raw = referenced(layout)
     out = Summary()
+    checked: set[str] = set()           # objects whose remote copy was hashed in this push
     todo: list[tuple[str, dict, Path, dict]] = []
+    _remove_stale_parts(rem)
     for k in sorted(keys):
-        meta_path = layout.cache / f"{k}.json"
-        if not meta_path.is_file():
-            out.notes.append(f"{k}: referenced by a lock but not in the run-cache (skipped)")
+        meta, problem = read_meta(layout.cache / f"{k}.json")
+        if meta is None:
+            out.notes.append(f"{k}: referenced by a lock but "
+                             + ("not in the run-cache" if problem == "missing" else
+                                f"its metadata {problem}") + " (skipped)")
             continue
-        meta = json.loads(meta_path.read_text())
         todo.append((k, meta, layout.cache / k, meta["outputs"]))
     for k, outputs in sorted(raw.items()):
         todo.append((k, {"raw": True, "outputs": outputs}, layout.raw, outputs))
@@ -211,20 +210,52 @@ def push(layout: Layout, remote: str | Path) -> Summary:
         for rel, info in sorted(outputs.items()):
             obj = object_path(rem, info["hash"])
             if obj.exists() and obj.stat().st_size == info["size"]:
-                out.skipped += 1
-                continue
+                if info["hash"] in checked:
+                    out.skipped += 1
+                    continue
+                if sha256_file(obj) == info["hash"]:   # the same size is not the same bytes
+                    checked.add(info["hash"])
+                    out.skipped += 1
+                    continue
+                out.healed += 1
+                out.notes.append(f"{obj}: corrupt on the remote (its content does not hash to "
+                                 f"its name): sent again")
             src = base / rel
             if not src.is_file() or src.stat().st_size != info["size"]:
                 raise MFMError(f"push: {src} does not match the lock ({info['size']} bytes "
                                f"expected); run `mfm status` first")
             _put(src, obj)
+            checked.add(info["hash"])
             out.objects += 1
             out.bytes += info["size"]
         dst = rem / "keys" / f"{k}.json"
-        if not dst.exists():
-            write_json_atomic(dst, meta)
+        if read_meta(dst)[0] != meta:
+            _put_json(dst, meta)
         out.entries += 1
     return out
+
+
+def _remove_stale_parts(rem: Path) -> None:
+    """Temporary files an interrupted push left on the remote (``.<name>.<pid>.part``): removed
+    when their process is gone (a live one may be another push still writing)."""
+    for part in rem.rglob(".*.part"):
+        try:
+            pid = int(part.name.rsplit(".", 2)[-2])
+        except ValueError:
+            continue
+        if pid != os.getpid() and _alive(pid):
+            continue
+        part.unlink(missing_ok=True)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
 
 
 def _fetch(rem: Path, digest: str, size: int, dst: Path, key: str) -> None:
@@ -245,8 +276,6 @@ def _fetch(rem: Path, digest: str, size: int, dst: Path, key: str) -> None:
 
 def pull(engine, remote: str | Path) -> Summary:
     """Fetch what this workspace's stages need from the remote, in graph order."""
-    from .runner import BLOCKED, RESTORE, RUN, UP_TO_DATE
-
     rem = _remote(remote)
     if not (rem / "keys").is_dir():
         raise MFMError(f"pull: {rem} holds no pushed entries (no keys/ folder)")
@@ -256,11 +285,17 @@ def pull(engine, remote: str | Path) -> Summary:
     for name in engine.graph.select([]):
         st = engine.graph.stages[name]
         d = engine.decide(st)
-        if d.state == BLOCKED:
+        engine.record(d)
+        if d.state == State.BLOCKED:
             out.notes.append(f"{name}: not on the remote (nor its inputs)")
             continue
-        if d.state == RUN and d.key and (rem / "keys" / f"{d.key}.json").is_file():
-            meta = json.loads((rem / "keys" / f"{d.key}.json").read_text())
+        meta = None
+        if d.state == State.RUN and d.key and (rem / "keys" / f"{d.key}.json").is_file():
+            meta, problem = read_meta(rem / "keys" / f"{d.key}.json")
+            if meta is None:
+                out.notes.append(f"{name}: the remote's entry {d.key} {problem}: not used (it "
+                                 f"will run; push it again from a good copy)")
+        if meta is not None:
             if st.recording:
                 for rel, info in sorted(meta["outputs"].items()):
                     dst = layout.raw / rel
@@ -277,26 +312,19 @@ def pull(engine, remote: str | Path) -> Summary:
                         local = object_path(cache, info["hash"])
                         if local.is_file() and local.stat().st_size == info["size"]:
                             (staging / rel).parent.mkdir(parents=True, exist_ok=True)
-                            _link_or_copy(local, staging / rel)
+                            link_or_copy(local, staging / rel)
                             continue
                         _fetch(rem, info["hash"], info["size"], staging / rel, d.key)
                         out.objects += 1
                         out.bytes += info["size"]
-                    dest = cache / d.key
-                    make_writable_and_remove(dest)
-                    os.replace(staging, dest)
+                    engine.runcache.install(d.key, staging, sorted(meta["outputs"]),
+                                            {k: v for k, v in meta.items() if k != "outputs"})
                 finally:
                     make_writable_and_remove(staging)
-                adopt(cache, dest, meta["outputs"], engine.cache)
-                for rel in meta["outputs"]:
-                    os.chmod(dest / rel, 0o444)
-                write_json_atomic(cache / f"{d.key}.json", meta)
             out.entries += 1
             d = engine.decide(st)
-        if d.state in (RESTORE, UP_TO_DATE) and name not in engine.outputs_hash and d.key:
-            meta = json.loads((cache / f"{d.key}.json").read_text())
-            engine.outputs_hash[name] = tree_hash(meta["outputs"])
-        elif d.state == RUN:
+            engine.record(d)
+        if d.state == State.RUN:
             out.notes.append(f"{name}: not on the remote (it will run)")
     engine.cache.save()
     return out

@@ -196,6 +196,7 @@ def _toml_value(v: Any) -> str:
 def run_variant(job: dict[str, Any]) -> dict[str, Any]:
     """Run one variant in its own view of the workspace; return its objective (a worker)."""
     from .runner import Engine
+    from .states import Result
     from .workspace import Layout
 
     root = Path(job["root"])
@@ -218,7 +219,7 @@ def run_variant(job: dict[str, Any]) -> dict[str, Any]:
         eng = Engine(layout, profile=job["profile"], overrides=overrides,
                      executor=job.get("executor"), workers=job.get("workers"), echo=echo)
         rep = eng.run([job["target"]], jobs=1)
-        ran = sorted(o.name for o in rep.outcomes if o.result == "ran")
+        ran = sorted(o.name for o in rep.outcomes if o.result == Result.RAN)
         if not rep.ok:
             return {"id": job["id"], "status": "failed", "objective": None, "ran": ran,
                     "wall_s": time.perf_counter() - t0,

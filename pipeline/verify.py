@@ -14,6 +14,7 @@ from typing import Any
 from .errors import MFMError
 from .lockfile import environment
 from .runner import FROZEN, UP_TO_DATE, Engine
+from .states import Result
 from .workspace import Layout, RunLock, make_writable_and_remove
 
 
@@ -48,7 +49,7 @@ def _verify(layout, targets, jobs, executor, workers, keep, echo) -> tuple[bool,
     decisions = eng.status(eng.graph.select(targets or []) if targets else None)
     for d in decisions:  # the lock's record of raw data in step with the disk
         if d.state == FROZEN:
-            eng._record_frozen(eng.graph.stages[d.name], d)
+            eng.record_frozen(eng.graph.stages[d.name], d)
     stale = [d for d in decisions if d.state not in (UP_TO_DATE, FROZEN)]
     if stale:
         names = ", ".join(d.name for d in stale[:5])
@@ -81,19 +82,18 @@ def _verify(layout, targets, jobs, executor, workers, keep, echo) -> tuple[bool,
             workers=workers,
             echo=echo,
         )
-        sub.outputs_hash.update(eng.outputs_hash)
-        sub.input_dirs.update(eng.input_dirs)
+        # every stage's outputs as the verified workspace has them: a verified stage reruns
+        # from exactly its recorded inputs, whatever its upstream's rerun writes
+        for n, h in eng.outputs_hash.items():
+            sub.pin(n, h, eng.input_dirs[n])
         sub.pinned_lock = eng.lock  # what the verified run's stages were told of their inputs
-        for n in only:  # the stages verified are rerun; their recorded inputs stay pinned
-            if eng.graph.stages[n].recording:
-                sub.input_dirs[n] = layout.raw
         report = sub.run(only=only, force=True, jobs=jobs, keep_going=True)
         env_now = environment(int(sub.params.values["threads"]))
         ok = True
         for out in report.outcomes:
             n = out.name
             old = eng.lock["stages"][n]
-            if out.result != "ran":
+            if out.result != Result.RAN:
                 ok = False
                 lines.append(f"FAIL  {n}: did not rerun ({out.result}: {out.detail}); "
                              f"log: {sub.layout.log(n)}")

@@ -114,7 +114,10 @@ class RunLock:
         info = f"pid {os.getpid()}, started {time.strftime('%Y-%m-%d %H:%M:%S')}, " + " ".join(
             ["mfm", *sys.argv[1:]]
         )
-        os.pwrite(fd, info.encode(), 0)
+        try:
+            os.pwrite(fd, info.encode(), 0)
+        except OSError:     # a full disk: the lock is held all the same, only unlabelled
+            pass
         self.fd = fd
         _HELD.append(fd)
         return self
@@ -181,6 +184,29 @@ class stop_on_signals:
     def __exit__(self, *exc: object) -> None:
         for sig, h in self.old.items():
             signal.signal(sig, h)
+
+
+def swap_in(new: Path, dest: Path) -> None:
+    """Make the finished folder ``new`` (a sibling of ``dest``) the folder ``dest``: the old
+    one is renamed away, the new one renamed in, the old one removed. The two renames run
+    with SIGINT, SIGTERM and SIGHUP held back, so a signal sees either the old folder or the
+    new one, whole; a signal that came meanwhile is delivered once the swap is done."""
+    old = dest.with_name(f".{dest.name}.old-{os.getpid()}")
+    make_writable_and_remove(old)
+    held = {signal.SIGINT, signal.SIGTERM, signal.SIGHUP}
+    mask = signal.pthread_sigmask(signal.SIG_BLOCK, held)
+    try:
+        if dest.exists() or dest.is_symlink():
+            os.rename(dest, old)
+        try:
+            os.rename(new, dest)
+        except OSError:
+            if old.exists():
+                os.rename(old, dest)
+            raise
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, mask)
+    make_writable_and_remove(old)
 
 
 def make_writable_and_remove(path: Path) -> None:

@@ -12,7 +12,9 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
-SHARED = REPO.parent / "shared"
+#: What may not be committed (the licensed checkpoint, the dissertation): beside the checkout,
+#: or where MFM_SHARED points (the bare-clone test points it at an empty folder).
+SHARED = Path(os.environ.get("MFM_SHARED") or REPO.parent / "shared")
 
 
 class Workspace:
@@ -207,6 +209,16 @@ def require_checkpoint() -> None:
     if os.environ.get("CI", "").lower() in ("1", "true", "yes"):
         pytest.fail(f"{CHECKPOINT}: the ICRA 2019 checkpoint is missing, and CI must have it")
     pytest.skip(f"the reference checkpoint is not in {CHECKPOINT}")
+
+
+@pytest.fixture(scope="session")
+def checkpoint() -> Path:
+    """The ICRA 2019 checkpoint's folder, for every test that needs it (tests/bare_clone.py
+    runs exactly the tests that request this fixture on a bare clone: each must skip by name)."""
+    require_checkpoint()
+    return CHECKPOINT
+
+
 #: How the smoke workspace is built (a rerun in a copy must say the same to be up to date).
 SMOKE_ARGS = ("--profile", "smoke", "--set", f'tactile.force_benchmark.checkpoint="{CHECKPOINT}"')
 
@@ -230,10 +242,31 @@ def copy_workspace(ws: Workspace, dest: Path) -> Workspace:
     return w
 
 
-def rewrite_mcap(src: Path, dst: Path, edit, drop_topics: tuple[str, ...] = ()) -> None:
+def stretch_time(factor: float):
+    """An ``edit`` for :func:`rewrite_mcap`: every message's log time and header stamp (the
+    first field of each of our messages, after the 4-byte CDR header) stretched by ``factor``
+    from the first message's, as a log recorded at another rate would be."""
+    import struct
+
+    start: list[int] = []
+
+    def edit(topic, t, p):
+        if not start:
+            start.append(t)
+        nt = start[0] + int(round((t - start[0]) * factor))
+        sec, nsec = struct.unpack_from("<iI", p, 4)
+        st = start[0] + int(round((sec * 1_000_000_000 + nsec - start[0]) * factor))
+        return nt, p[:4] + struct.pack("<iI", st // 1_000_000_000, st % 1_000_000_000) + p[12:]
+
+    return edit
+
+
+def rewrite_mcap(src: Path, dst: Path, edit, drop_topics: tuple[str, ...] = (),
+                 metadata: dict[str, dict] | None = None) -> None:
     """Copy an MCAP log through ``edit(topic, time, payload)``, which returns the payload, a
-    (time, payload) pair, or None to drop the message; ``drop_topics`` removes whole channels.
-    Schemas, metadata and encoding stay as they were."""
+    (time, payload) pair, or None to drop the message; ``drop_topics`` removes whole channels;
+    ``metadata`` updates fields of the named metadata records. Schemas and encoding stay as
+    they were."""
     from stages.logs.mcap_io import RawLogWriter
     from stages.logs.reader import scan_mcap
 
@@ -250,7 +283,7 @@ def rewrite_mcap(src: Path, dst: Path, edit, drop_topics: tuple[str, ...] = ()) 
     with open(dst, "wb") as f:
         w = RawLogWriter(f, topics)
         for name, meta in scan.metadata.items():
-            w.metadata(name, meta)
+            w.metadata(name, {**meta, **(metadata or {}).get(name, {})})
         for topic, t, p in out:
             w.write(topic, t, p)
         w.finish()

@@ -30,6 +30,7 @@ from conftest import (
     copy_workspace,
     project_workspace,
     rewrite_mcap,
+    stretch_time,
 )
 
 
@@ -199,6 +200,39 @@ def test_dlo_missing_expected_run(dlo_ws, tmp_path):
     assert r.returncode == 1 and "fvt-rope.mcap: missing" in r.stderr
 
 
+def test_dlo_stamps_at_another_rate_than_the_metadata_says(dlo_ws, tmp_path):
+    """Stamps spaced for 250 Hz under control_hz = 500: every rise time would double."""
+    def slow(src, dst):
+        rewrite_mcap(src, dst, stretch_time(2.0))
+
+    _dlo_fault(dlo_ws, "dlo/post/ft-rope.mcap", slow, "the control steps are 4.000 ms apart "
+               "(250.0 Hz), but the run's metadata says control_hz = 500", tmp_path)
+
+
+@pytest.mark.parametrize("meta, expect", [
+    ({"control_hz": 250}, "(500.0 Hz), but the run's metadata says control_hz = 250"),
+    ({"duration_s": 20.0}, "but the run's metadata says duration_s = 20.0"),
+    ({"task": "cleat"}, "the run's metadata says task = 'cleat', but it lies in "
+                        "data_raw/dlo/post/"),
+    ({"controller": "FVT"}, "the run's metadata says controller = 'FVT', but the file is "
+                            "named for 'ft'"),
+])
+def test_dlo_metadata_that_contradicts_the_run(dlo_ws, tmp_path, meta, expect):
+    def lie(src, dst):
+        rewrite_mcap(src, dst, lambda topic, t, p: p, metadata={"run": meta})
+
+    _dlo_fault(dlo_ws, "dlo/post/ft-rope.mcap", lie, expect, tmp_path)
+
+
+def test_cleat_metadata_at_another_rate(dlo_ws, tmp_path):
+    """The cleat's "FVT active 9.0 of 10.4 s" counts steps at the stated rate."""
+    def lie(src, dst):
+        rewrite_mcap(src, dst, lambda topic, t, p: p, metadata={"run": {"control_hz": 1000}})
+
+    _dlo_fault(dlo_ws, "dlo/cleat/fvt-rope.mcap", lie, "but the run's metadata says "
+               "control_hz = 1000", tmp_path)
+
+
 # -- tactile sessions ----------------------------------------------------------------------------
 
 
@@ -218,7 +252,8 @@ def test_session_copied_under_another_name_is_refused(tiny):
     _trials(tiny, check=True)
     before = outputs_of(tiny, "tactile.trials@ch3")
     shutil.copy(raw / "session-02.mcap", raw / "session-03.mcap")
-    r = _trials(tiny, "--set", "tactile.protocol.ch3.sessions=3")
+    r = tiny.mfm("run", "tactile.trials@ch3", "--profile", "paper", *[
+        a.replace("sessions=2", "sessions=3") for a in TINY_CH3], check=False, timeout=300)
     assert r.returncode == 1
     assert "session-03.mcap is byte for byte the same file as session-02.mcap" in r.stderr
     assert outputs_of(tiny, "tactile.trials@ch3") == before
@@ -234,6 +269,46 @@ def test_session_number_disagreeing_with_its_file_name(tiny):
     assert r.returncode == 1
     assert ("session-03.mcap: the session number differs between the file name (3), the "
             "session metadata (2)") in r.stderr
+
+
+@pytest.mark.parametrize("meta, expect", [
+    ({"protocol": "ch2"}, "session-02.mcap: its metadata says protocol ch2, but it lies in the "
+                          "ch3 folder"),
+    ({"contact_angle_deg": 50.0}, "session-02.mcap: its metadata says contact_angle_deg = 50.0, "
+                                  "but the protocol's is 30"),
+    ({"trials": 24}, "session-02.mcap, topic /trial/events: its metadata says 24 trials, but "
+                     "its trial events hold 3"),
+    ({"wrench_rate_hz": 250}, "the wrench's stamps come at 500.0 Hz, but the session's metadata "
+                              "says wrench_rate_hz = 250"),
+])
+def test_a_session_whose_metadata_contradicts_it_or_its_folder(tiny, tmp_path, meta, expect):
+    """A Chapter 2 session copied over a Chapter 3 one (its metadata says protocol ch2, a 50 deg
+    contact angle, 24 trials), or stated rates the stamps do not have: refused by name, nothing
+    current replaced."""
+    raw = tiny.root / "data_raw" / "tactile" / "ch3"
+    _trials(tiny, check=True)
+    before = outputs_of(tiny, "tactile.trials@ch3")
+    path = raw / "session-02.mcap"
+    original = path.read_bytes()
+    rewrite_mcap(path, tmp_path / "lie.mcap", lambda topic, t, p: p, metadata={"session": meta})
+    _replace_raw(path, (tmp_path / "lie.mcap").read_bytes())
+    r = _trials(tiny)
+    assert r.returncode == 1 and expect in r.stderr, r.stderr
+    assert "Traceback" not in r.stderr
+    assert outputs_of(tiny, "tactile.trials@ch3") == before
+    _replace_raw(path, original)
+    assert _trials(tiny).returncode == 0
+
+
+def test_biotac_frames_at_another_rate_are_refused(tiny, tmp_path):
+    raw = tiny.root / "data_raw" / "tactile" / "ch3"
+    path = raw / "session-01.mcap"
+    rewrite_mcap(path, tmp_path / "slow.mcap", stretch_time(2.0))
+    _replace_raw(path, (tmp_path / "slow.mcap").read_bytes())
+    r = _trials(tiny)
+    assert r.returncode == 1
+    assert "session-01.mcap" in r.stderr and "Hz, but the session's metadata says " \
+        "wrench_rate_hz = 500" in r.stderr, r.stderr
 
 
 def test_deleted_session_is_an_error_not_a_smaller_dataset(tiny):

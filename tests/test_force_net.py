@@ -4,17 +4,9 @@ import shutil
 
 import numpy as np
 import pytest
-from conftest import SHARED, require_checkpoint
+from conftest import CHECKPOINT as REF
 
-REF = SHARED / "reference" / "icra19"
-
-
-@pytest.fixture
-def needs_ckpt_fixture():
-    require_checkpoint()
-
-
-needs_ckpt = pytest.mark.usefixtures("needs_ckpt_fixture")  # skips locally, fails in CI
+needs_ckpt = pytest.mark.usefixtures("checkpoint")  # skips on a bare clone, fails in CI
 
 SHAPES = {  # ../shared/facts/icra19-force-net.md
     "Conv/weights": (2, 2, 2, 1, 64), "Conv_1/weights": (2, 2, 2, 1, 64),
@@ -28,10 +20,10 @@ SHAPES = {  # ../shared/facts/icra19-force-net.md
 
 
 @pytest.fixture(scope="module")
-def weights():
+def weights(checkpoint):
     from stages.tactile.force_net import read_checkpoint
 
-    return read_checkpoint(REF)
+    return read_checkpoint(checkpoint)
 
 
 @needs_ckpt

@@ -12,13 +12,13 @@ from pathlib import Path
 import ingest_fixtures as fx
 import numpy as np
 import pytest
-from conftest import SHARED, TINY_CH3, copy_workspace, project_workspace, require_checkpoint
+from conftest import CHECKPOINT, TINY_CH3, copy_workspace, project_workspace
 
 from stages.ingest.cli import ingest
 from stages.ingest.mapping import IngestError, load_mapping
 from stages.tactile.steps.io import read_table
 
-CKPT = SHARED / "reference" / "icra19"
+CKPT = CHECKPOINT
 CKPT_SET = ("--set", f'tactile.force_benchmark.checkpoint="{CKPT}"')
 
 
@@ -28,14 +28,12 @@ def raw_files(root: Path) -> list[Path]:
 
 
 @pytest.fixture(scope="module")
-def press_data():
-    require_checkpoint()
+def press_data(checkpoint):
     return fx.presses(["ff", "th"], 8, seed=1, checkpoint=CKPT)
 
 
 @pytest.fixture(scope="module")
-def three_fingers():
-    require_checkpoint()
+def three_fingers(checkpoint):
     return fx.presses(["ff", "mf", "th"], 9, seed=2, checkpoint=CKPT)
 
 

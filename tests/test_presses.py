@@ -14,13 +14,13 @@ from pathlib import Path
 import ingest_fixtures as fx
 import numpy as np
 import pytest
-from conftest import SHARED, project_workspace, require_checkpoint
+from conftest import CHECKPOINT, project_workspace
 
 from stages.ingest.cli import ingest
 from stages.ingest.mapping import IngestError
 from stages.tactile.presses import evaluate, evaluate_finger, read_presses, split_halves
 
-CKPT = SHARED / "reference" / "icra19"
+CKPT = CHECKPOINT
 NET = fx.linear_net()
 STAGE = dict(min_force_n=0.3, pdc_gate=10.0, min_contacts=4, sign_margin_deg=5.0)
 
@@ -278,9 +278,8 @@ def test_dry_run_after_an_ingest_reports_instead_of_refusing(warty, tmp_path):
     assert r.returncode == 2 and "exists already" in r.stderr
 
 
-def test_the_warty_recording_through_the_press_stage(tmp_path):
+def test_the_warty_recording_through_the_press_stage(checkpoint, tmp_path):
     """The whole path a user takes (docs/ingest.md), with the ICRA 2019 network itself."""
-    require_checkpoint()
     net = fx.checkpoint_net(CKPT)
     p = fx.warty_presses(net, seed=6)
     src = fx.write_warty(p, tmp_path / "finger1")
@@ -330,7 +329,9 @@ def test_sessions_without_pdc_through_chapters_2_and_3(tiny_ch3, lab_bags, tmp_p
         ws.root / "artifacts/logs/tactile.trials@ch3.log").read_text()
     assert r.returncode == 0
     # the same sessions as Chapter 2's: refused at the observations, nothing trained
-    (tmp_path / "m2.toml").write_text(no_fields.replace('protocol = "ch3"', 'protocol = "ch2"'))
+    (tmp_path / "m2.toml").write_text(no_fields.replace('protocol = "ch3"', 'protocol = "ch2"')
+                                      .replace("contact_angle_deg = 30.0",
+                                               "contact_angle_deg = 50.0"))
     ws.mfm("ingest", str(lab_bags / "lab-1.bag"), str(lab_bags / "lab-2.bag"), "--map",
            str(tmp_path / "m2.toml"))
     ch2 = [a.replace("ch3", "ch2") for a in TINY_CH3] + [

@@ -76,6 +76,7 @@ def read_run(path: Path) -> dict:
     _check_times(path, CONTROL, data["stamp"], "control steps (header stamps)")
     _check_times(path, CONTROL, td.log_time, "control steps (log times)")
     run = scan.metadata.get("run", {})
+    rate = check_run_metadata(path, run, data["stamp"])
     _check_finite(path, data, run.get("controller"))
     if "controller" not in run:
         raise LogError(path, "no 'run' metadata record with the controller name")
@@ -106,8 +107,57 @@ def read_run(path: Path) -> dict:
     data["phases"] = phases
     data["events"] = events
     data["meta"] = dict(run)
+    data["rate_hz"] = rate
     data["path"] = str(path)
     return data
+
+
+#: How far a run's stated control rate and duration may lie from its stamps (a real loop's
+#: period jitters, its mean does not drift by a percent).
+RATE_TOLERANCE = 0.01
+
+
+def check_run_metadata(path: Path, run: dict, stamps: np.ndarray) -> float:
+    """A run's metadata against its own data and its place (a raw log that lies about itself
+    would change every figure derived from it): ``control_hz`` against the control steps'
+    spacing, ``duration_s`` (post runs) against their span, ``task`` against the folder,
+    ``controller`` and ``dlo`` against the file's name ``<controller>-<dlo>.mcap``. Returns the
+    control rate (the stamps' when the metadata states none)."""
+    dt = float(np.median(np.diff(stamps))) / 1e9
+    measured = 1.0 / dt
+    rate = measured
+    if "control_hz" in run:
+        try:
+            rate = float(run["control_hz"])
+        except ValueError:
+            raise LogError(path, f"the run's metadata control_hz = {run['control_hz']!r} is not "
+                                 f"a number", topic=CONTROL) from None
+        if not abs(measured - rate) <= RATE_TOLERANCE * rate:
+            raise LogError(path, f"the control steps are {dt * 1e3:.3f} ms apart "
+                                 f"({measured:.1f} Hz), but the run's metadata says control_hz "
+                                 f"= {run['control_hz']} (expected within "
+                                 f"{RATE_TOLERANCE:.0%}): the log's stamps or its metadata are "
+                                 f"wrong, and every duration and rise time would be off by "
+                                 f"their ratio", topic=CONTROL)
+    span = (int(stamps[-1]) - int(stamps[0])) / 1e9 + 1.0 / rate
+    if "duration_s" in run and len(json.loads(run.get("phases", '["run"]'))) == 1:
+        stated = float(run["duration_s"])
+        if not abs(span - stated) <= max(RATE_TOLERANCE * stated, 2.0 / rate):
+            raise LogError(path, f"the control steps span {span:.3f} s, but the run's metadata "
+                                 f"says duration_s = {run['duration_s']} (expected within "
+                                 f"{RATE_TOLERANCE:.0%})", topic=CONTROL)
+    folder = path.parent.name
+    if folder in ("post", "cleat") and run.get("task", folder) != folder:
+        raise LogError(path, f"the run's metadata says task = {run['task']!r}, but it lies in "
+                             f"data_raw/dlo/{folder}/ (a run copied into the other task's "
+                             f"folder?)")
+    ctl, sep, dlo = path.stem.partition("-")
+    if sep and folder == "post":
+        for key, named in (("controller", ctl), ("dlo", dlo)):
+            if key in run and str(run[key]).lower() != named.lower():
+                raise LogError(path, f"the run's metadata says {key} = {run[key]!r}, but the "
+                                     f"file is named for {named!r} (<controller>-<dlo>.mcap)")
+    return rate
 
 
 #: Fields that are NaN by design where they do not apply (docs/raw-logs.md): the FT reference

@@ -112,15 +112,21 @@ def main(argv: list[str]) -> int:
                     help="sources converted at once (default: the CPU count)")
     args = ap.parse_args(argv)
     from pipeline import MFMError
-    from pipeline.workspace import Layout, find_root
+    from pipeline.workspace import Layout, find_root, stop_on_signals
 
     try:
         layout = Layout.at(find_root(args.workspace))
-        res = ingest(args.sources, args.map, layout.raw, layout.tmp, dry_run=args.dry_run,
-                     workers=args.workers)
+        with stop_on_signals():
+            res = ingest(args.sources, args.map, layout.raw, layout.tmp, dry_run=args.dry_run,
+                         workers=args.workers)
     except (IngestError, MFMError) as e:
         print(f"mfm ingest: {e}\nnothing was written to data_raw/", file=sys.stderr)
         return 2
+    except KeyboardInterrupt as e:          # Ctrl-C, SIGTERM, SIGHUP: its temporary files go
+        signum = getattr(e, "signum", 2)
+        print(f"mfm ingest: stopped by signal {signum}; nothing was written to data_raw/",
+              file=sys.stderr)
+        return 128 + signum
     for r in res:
         what = (f"{r['trials']} trials" if "trials" in r else
                 f"{r['contacts']} contact{'s' if r['contacts'] != 1 else ''} ({r['tared']} with "

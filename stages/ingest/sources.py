@@ -111,8 +111,70 @@ def _typestore_extras(m: Mapping) -> dict:
     return typs
 
 
+class _Fields:
+    """One topic's mapped fields, taken out of each message as the bag streams by (the message
+    objects are not kept: memory is what the arrays hold), with the first bad message named."""
+
+    def __init__(self, src: Path, topic: str, stamp: str):
+        self.src, self.topic, self.stamp = src, topic, stamp
+        self.getters: dict[str, tuple] = {}       # name -> (getter, path, width)
+        self.values: dict[str, list] = {}
+        self.shapes: dict[str, tuple] = {}
+        self.t_log: list[int] = []
+        self.t: list[int] = []
+
+    def want(self, name: str, path: str, width: int | None) -> None:
+        self.getters[name] = (_getter(path), path, width)
+        self.values[name] = []
+
+    def add(self, t_log: int, msg: object) -> None:
+        at = f"topic {self.topic}: the message at log time {t_log / 1e9:.3f} s"
+        if self.stamp == "log":
+            self.t.append(int(t_log))
+        else:
+            try:
+                st = msg.header.stamp
+                self.t.append(int(st.sec) * 1_000_000_000 + int(st.nanosec))
+            except AttributeError:
+                raise IngestError(self.src, f"topic {self.topic}: the messages have no "
+                                            f"header.stamp (set time.stamp = \"log\" to use the "
+                                            f"bag's receive times)") from None
+        self.t_log.append(int(t_log))
+        for name, (get, path, width) in self.getters.items():
+            try:
+                v = get(msg)
+            except (AttributeError, IndexError, TypeError) as e:
+                raise IngestError(self.src, f"topic {self.topic}: no field {path!r} in its "
+                                            f"messages ({type(msg).__name__}: {e})") from None
+            try:
+                arr = np.asarray(v, np.float64)
+            except (ValueError, TypeError) as e:
+                raise IngestError(self.src, f"{at}: field {path!r} is not numeric ({e})"
+                                  ) from None
+            first = self.shapes.setdefault(name, arr.shape)
+            if arr.shape != first:
+                raise IngestError(self.src, f"{at}: field {path!r}: the messages hold different "
+                                            f"numbers of values ({first} before, {arr.shape} "
+                                            f"here)")
+            if width is None and arr.ndim != 0:
+                raise IngestError(self.src, f"topic {self.topic}: field {path!r}: expected one "
+                                            f"number per message, got {arr.shape}")
+            if width is not None and arr.shape != (width,):
+                got = "one number" if arr.ndim == 0 else f"{arr.shape[0]} values"
+                raise IngestError(self.src, f"topic {self.topic}: field {path!r}: expected "
+                                            f"{width} values per message, got {got}")
+            self.values[name].append(arr)
+
+    def array(self, name: str) -> np.ndarray:
+        v = self.values[name]
+        return np.stack(v) if v else np.zeros((0,))
+
+    def times(self) -> np.ndarray:
+        return np.array(self.t, np.int64)
+
+
 def read_bag(src: Path, m: Mapping) -> Recording:
-    """Read the mapped topics of one bag."""
+    """Read the mapped topics of one bag, message by message."""
     from rosbags.highlevel import AnyReader, AnyReaderError
     from rosbags.typesys import Stores, get_typestore
 
@@ -121,11 +183,30 @@ def read_bag(src: Path, m: Mapping) -> Recording:
     default = get_typestore(Stores.ROS2_HUMBLE)
     if extras:
         default.register(extras)
-    wanted = {b.topic for b in m.biotacs} | {m.wrench.topic}
-    if m.trials.source == "events" and m.trials.topic:
-        wanted.add(m.trials.topic)
-    if m.joint_topic:
-        wanted.add(m.joint_topic)
+    w = m.wrench
+    fields: dict[str, _Fields] = {}
+
+    def on(topic: str) -> _Fields:
+        return fields.setdefault(topic, _Fields(src, topic, m.time.stamp))
+
+    for b in m.biotacs:
+        f = on(b.topic)
+        f.want(f"{b.name}.electrodes", str(b.electrodes), 19)
+        for name in ("pdc", "tdc", "tac"):
+            if getattr(b, name):
+                f.want(f"{b.name}.{name}", getattr(b, name), None)
+        if b.pac:
+            f.want(f"{b.name}.pac", b.pac, 22)
+    fw = on(w.topic)
+    for a in "xyz":
+        fw.want(f"force.{a}", f"{w.force}.{a}", None)
+        if w.torque:
+            fw.want(f"torque.{a}", f"{w.torque}.{a}", None)
+    events_topic = m.trials.topic if m.trials.source == "events" else None
+    wanted = set(fields) | ({events_topic} if events_topic else set()) | (
+        {m.joint_topic} if m.joint_topic else set())
+    events: list[dict] = []
+    joints: list[tuple] = []
     try:
         reader = AnyReader(open_paths, default_typestore=default)
         reader.open()
@@ -147,101 +228,53 @@ def read_bag(src: Path, m: Mapping) -> Recording:
                 raise IngestError(src, f"topic {t}: message type {typ} has no definition in "
                                        f"the bag or the mapping (add it under [types] as "
                                        f"\"{typ}\" = \"path/to/{typ.split('/')[-1]}.msg\")")
-        msgs: dict[str, list[tuple[int, object]]] = {t: [] for t in wanted}
         conns = [c for c in reader.connections if c.topic in wanted]
+        ev_stamps = _Fields(src, events_topic or "", m.time.stamp)
+        js_stamps = _Fields(src, m.joint_topic or "", m.time.stamp)
         for c, t_log, raw in reader.messages(connections=conns):
             try:
                 msg = reader.deserialize(raw, c.msgtype)
             except Exception as e:
                 raise IngestError(src, f"topic {c.topic}: cannot decode a {c.msgtype} at "
                                        f"log time {t_log / 1e9:.3f} s ({e})") from None
-            msgs[c.topic].append((int(t_log), msg))
+            if c.topic in fields:
+                fields[c.topic].add(t_log, msg)
+            if c.topic == events_topic:
+                ev_stamps.add(t_log, msg)
+                events.append(_event(src, f"topic {c.topic}", m,
+                                     lambda k, x=msg: _get(x, k), ev_stamps.t[-1]))
+            if c.topic == m.joint_topic:
+                js_stamps.add(t_log, msg)
+                try:
+                    joints.append((js_stamps.t[-1], [str(n) for n in msg.name],
+                                   *(np.asarray(getattr(msg, k), float)
+                                     for k in ("position", "velocity", "effort"))))
+                except AttributeError as e:
+                    raise IngestError(src, f"topic {m.joint_topic}: not a "
+                                           f"sensor_msgs/JointState ({e})") from None
     finally:
         reader.close()
-
-    def stamps(topic: str, items: list) -> np.ndarray:
-        if m.time.stamp == "log":
-            return np.array([t for t, _ in items], np.int64)
-        try:
-            return np.array([int(x.header.stamp.sec) * 1_000_000_000 + int(x.header.stamp.nanosec)
-                             for _, x in items], np.int64)
-        except AttributeError:
-            raise IngestError(src, f"topic {topic}: the messages have no header.stamp (set "
-                                   f"time.stamp = \"log\" to use the bag's receive times)"
-                              ) from None
-
-    def field_of(topic: str, items: list, path: str, width: int | None) -> np.ndarray:
-        get = _getter(path)
-        try:
-            vals = [get(x) for _, x in items]
-        except (AttributeError, IndexError, TypeError) as e:
-            typ = type(items[0][1]).__name__ if items else "?"
-            raise IngestError(src, f"topic {topic}: no field {path!r} in its messages "
-                                   f"({typ}: {e})") from None
-        shapes = {np.shape(v) for v in vals}
-        if len(shapes) > 1:
-            raise IngestError(src, f"topic {topic}: field {path!r}: the messages hold different "
-                                   f"numbers of values ({', '.join(map(str, sorted(shapes)))})")
-        try:
-            arr = (np.stack(vals).astype(np.float64) if vals and isinstance(vals[0], np.ndarray)
-                   and len({v.shape for v in vals}) == 1 else np.asarray(vals, np.float64))
-        except (ValueError, TypeError) as e:
-            raise IngestError(src, f"topic {topic}: field {path!r} is not numeric ({e})") from None
-        if width is None and arr.ndim != 1:
-            raise IngestError(src, f"topic {topic}: field {path!r}: expected one number per "
-                                   f"message, got {arr.shape[1:]}")
-        if width is not None and (arr.ndim != 2 or arr.shape[1] != width):
-            got = "one number" if arr.ndim == 1 else f"{arr.shape[1]} values"
-            raise IngestError(src, f"topic {topic}: field {path!r}: expected {width} values per "
-                                   f"message, got {got}")
-        return arr
-
     biotacs = {}
     for b in m.biotacs:
-        items = msgs[b.topic]
-        if not items:
+        f = fields[b.topic]
+        if not f.t:
             raise IngestError(src, f"topic {b.topic}: no messages")
-        s = Stream(where=f"{src.name}, topic {b.topic}", time_ns=stamps(b.topic, items),
-                   electrodes=field_of(b.topic, items, str(b.electrodes), 19))
-        for name in ("pdc", "tdc", "tac"):
-            path = getattr(b, name)
-            if path:
-                setattr(s, name, field_of(b.topic, items, path, None))
-        if b.pac:
-            s.pac = field_of(b.topic, items, b.pac, 22)
+        s = Stream(where=f"{src.name}, topic {b.topic}", time_ns=f.times(),
+                   electrodes=f.array(f"{b.name}.electrodes"))
+        for name in ("pdc", "tdc", "tac", "pac"):
+            if f"{b.name}.{name}" in f.values:
+                setattr(s, name, f.array(f"{b.name}.{name}"))
         biotacs[b.name] = s
-    w = m.wrench
-    items = items_w = msgs[w.topic]
-    if not items:
+    if not fw.t:
         raise IngestError(src, f"topic {w.topic}: no messages")
     scale = FORCE_UNITS[w.unit]
-    force = field_of(w.topic, items, f"{w.force}.x", None), field_of(
-        w.topic, items, f"{w.force}.y", None), field_of(w.topic, items, f"{w.force}.z", None)
-    if w.torque:
-        torque = tuple(field_of(w.topic, items, f"{w.torque}.{a}", None) for a in "xyz")
-    else:
-        torque = tuple(np.zeros(len(items)) for _ in range(3))
-    wrench = np.stack([*(f * scale for f in force), *torque], axis=1)
-    events = []
-    if m.trials.source == "events":
-        topic = m.trials.topic
-        t_ev = stamps(topic, msgs[topic])
-        for (t_ns, (_, x)) in zip(t_ev, msgs[topic], strict=True):
-            events.append(_event(src, f"topic {topic}", m, lambda k, x=x: _get(x, k), int(t_ns)))
-    joints = []
-    if m.joint_topic:
-        items = msgs[m.joint_topic]
-        try:
-            joints = [(int(t), [str(n) for n in x.name], *(np.asarray(getattr(x, k), float)
-                                                          for k in ("position", "velocity",
-                                                                    "effort")))
-                      for t, (_, x) in zip(stamps(m.joint_topic, items), items, strict=True)]
-        except AttributeError as e:
-            raise IngestError(src, f"topic {m.joint_topic}: not a sensor_msgs/JointState ({e})"
-                              ) from None
+    n = len(fw.t)
+    force = [fw.array(f"force.{a}") * scale for a in "xyz"]
+    torque = ([fw.array(f"torque.{a}") for a in "xyz"] if w.torque
+              else [np.zeros(n) for _ in range(3)])
     return Recording(source=src, biotacs=biotacs, wrench_where=f"{src.name}, topic {w.topic}",
-                     wrench_t=stamps(w.topic, items_w), wrench=wrench, events=events,
-                     files=files, joints=joints)
+                     wrench_t=fw.times(), wrench=np.stack([*force, *torque], axis=1),
+                     events=events, files=files, joints=joints)
 
 
 def _event(src: Path, where: str, m: Mapping, get, t_ns: int) -> dict:
@@ -279,15 +312,27 @@ def _event(src: Path, where: str, m: Mapping, get, t_ns: int) -> dict:
 class Table:
     path: Path
     names: list[str]
-    data: np.ndarray                    # (rows, columns) float64
+    blocks: list[np.ndarray]            # (rows, columns) float64, in blocks of rows
     ns_time: np.ndarray | None = None   # the time column parsed exactly (time.unit = "ns")
     header: bool = False                # its first row named the columns
 
+    @property
+    def rows(self) -> int:
+        return sum(len(b) for b in self.blocks)
+
+    def take(self, cols: list[int] | int) -> np.ndarray:
+        """Columns ``cols`` (a list: (rows, len) ; an int: (rows,)), copied out of the blocks:
+        the whole table never exists in one piece."""
+        return np.concatenate([b[:, cols] for b in self.blocks])
+
+
+BLOCK_ROWS = 16384
+
 
 def read_table(path: Path, m: Mapping, cache: dict) -> Table:
-    """A numeric table with a header row of names (or numbered columns), read line by line:
-    the memory held is the parsed numbers (8 bytes a cell), never the text, and the first bad
-    row stops the read there."""
+    """A numeric table with a header row of names (or numbered columns), read line by line
+    into blocks of rows: the memory held is the parsed numbers (8 bytes a cell, never the text,
+    never a second copy), and the first bad row stops the read there."""
     if path in cache:
         return cache[path]
     if not path.is_file():
@@ -296,8 +341,10 @@ def read_table(path: Path, m: Mapping, cache: dict) -> Table:
     split = (lambda ln: ln.split(delim)) if delim else str.split
     names: list[str] | None = None
     ncol = tcol = None
+    blocks: list[np.ndarray] = []
+    ns_blocks: list[np.ndarray] = []
     data = ns = None
-    n = 0
+    n = j = 0                           # rows read; rows in the current block
     header = m.header
     with open(path) as f:
         for ln in f:
@@ -318,35 +365,41 @@ def read_table(path: Path, m: Mapping, cache: dict) -> Table:
             if ncol is None:
                 names = names or []
                 ncol = len(names) if names else len(cells)
-                data = np.empty((1024, ncol))
                 # integer ns since an epoch (about 1.6e18) do not survive float64: parse exactly
                 tcol = (names.index(str(m.time.column)) if m.time.unit == "ns" and names
                         and str(m.time.column) in names else None)
-                ns = np.zeros(1024, np.int64) if tcol is not None else None
             row = n + (2 if header else 1)
             if len(cells) != ncol:
                 raise IngestError(path, f"row {row}: {len(cells)} columns, expected {ncol}")
-            if n == len(data):
-                data = np.resize(data, (2 * n, ncol))
-                ns = np.resize(ns, 2 * n) if ns is not None else None
+            if data is None or j == len(data):
+                data, j = np.empty((BLOCK_ROWS, ncol)), 0
+                blocks.append(data)
+                if tcol is not None:
+                    ns = np.zeros(BLOCK_ROWS, np.int64)
+                    ns_blocks.append(ns)
             try:
-                data[n] = [float(c) if c.strip() else np.nan for c in cells]
+                data[j] = [float(c) if c.strip() else np.nan for c in cells]
             except ValueError:
                 bad = next(c for c in cells if c.strip() and not _is_float(c))
                 raise IngestError(path, f"row {row}: {bad.strip()!r} is not a number") from None
             if ns is not None:
                 try:
-                    ns[n] = int(cells[tcol])
+                    ns[j] = int(cells[tcol])
                 except ValueError:
                     raise IngestError(path, f"row {row}: time {cells[tcol].strip()!r} is not "
                                             f"whole nanoseconds (time.unit = \"ns\")") from None
             n += 1
+            j += 1
     if data is None:
         raise IngestError(path, "empty table")
     if not names:
         names = [str(k + 1) for k in range(ncol)]
-    t = Table(path, names, data[:n].copy(), ns[:n].copy() if ns is not None else None,
-              header=bool(header))
+    blocks[-1] = blocks[-1][:j]
+    ns_time = None
+    if ns_blocks:
+        ns_blocks[-1] = ns_blocks[-1][:j]
+        ns_time = np.concatenate(ns_blocks)
+    t = Table(path, names, blocks, ns_time, header=bool(header))
     cache[path] = t
     return t
 
@@ -403,13 +456,13 @@ def _times(table: Table, m: Mapping, ref: tuple[Path, np.ndarray] | None,
         (c,) = columns(tm.column, None, table, "time.column")
         if table.ns_time is not None:
             return table.ns_time
-        t = table.data[:, c]
+        t = table.take(c)
         if not np.isfinite(t).all():
             r = int(np.argmax(~np.isfinite(t)))
             raise IngestError(table.path, f"row {r + 1 + table.header}: missing time (column "
                                           f"{tm.column!r})")
         return np.round(t * TIME_UNITS[tm.unit]).astype(np.int64)
-    n = len(table.data)
+    n = table.rows
     if tm.rate_hz is not None and ref is not None and len(ref[1]) != n and not own_clock:
         raise IngestError(table.path, f"{n} rows, but {ref[0].name} has {len(ref[1])}: the rows "
                                       f"do not match (with time.rate_hz every file's rows are "
@@ -489,17 +542,17 @@ def read_tables(src: Path, m: Mapping) -> Recording:
         if ref is None and what == "frames":
             ref = (tab.path, t)
         cols = columns(b.electrodes, 19, tab, f"biotac {b.name}: electrodes")
-        s = Stream(where=rel(tab.path), time_ns=t, electrodes=tab.data[:, cols],
+        s = Stream(where=rel(tab.path), time_ns=t, electrodes=tab.take(cols),
                    header=tab.header)
         s.columns["electrodes"] = [tab.names[i] for i in cols]
         for name in ("pdc", "tdc", "tac"):
             spec = getattr(b, name)
             if spec is not None:
                 (c,) = columns(spec, None, tab, f"biotac {b.name}: {name}")
-                setattr(s, name, tab.data[:, c])
+                setattr(s, name, tab.take(c))
                 s.columns[name] = [tab.names[c]]
         if b.pac is not None:
-            s.pac = tab.data[:, columns(b.pac, 22, tab, f"biotac {b.name}: pac")]
+            s.pac = tab.take(columns(b.pac, 22, tab, f"biotac {b.name}: pac"))
         return s
 
     for b in m.biotacs:
@@ -509,13 +562,15 @@ def read_tables(src: Path, m: Mapping) -> Recording:
     w = m.wrench
     tab = read_table(src / w.file, m, cache)
     wt = _times(tab, m, ref)
-    f = tab.data[:, columns(w.force, 3, tab, "wrench.force")] * FORCE_UNITS[w.unit]
-    tq = (tab.data[:, columns(w.torque, 3, tab, "wrench.torque")] if w.torque is not None
+    f = tab.take(columns(w.force, 3, tab, "wrench.force")) * FORCE_UNITS[w.unit]
+    tq = (tab.take(columns(w.torque, 3, tab, "wrench.torque")) if w.torque is not None
           else np.zeros((len(f), 3)))
     events = []
     if m.trials.source == "events":
         events = read_event_table(src / m.trials.file, m)
         cache[src / m.trials.file] = None
+    for k in cache:     # the columns are taken: the whole tables need not stay in memory
+        cache[k] = None
     return Recording(source=src, biotacs=biotacs, wrench_where=rel(tab.path), wrench_t=wt,
                      wrench=np.hstack([f, tq]), events=events, baselines=baselines,
                      files=sorted(cache), wrench_header=tab.header)

@@ -14,6 +14,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -229,23 +230,32 @@ def _int_counts(v: np.ndarray | None, n: int, width: int | None = None) -> np.nd
     return np.rint(v).astype(np.int64)
 
 
-def _biotac_msgs(topic: str, frame: str, s: Stream) -> list[tuple[int, str, bytes]]:
+def _biotac_msgs(topic: str, frame: str, s: Stream, block: int = 4096
+                 ) -> Iterator[tuple[int, str, bytes]]:
+    """The stream's messages, made block by block as the writer takes them."""
     from stages.logs import cdr
 
     n = len(s.time_ns)
-    el, pdc = _int_counts(s.electrodes, n, 19), _int_counts(s.pdc, n)
-    tdc, tac, pac = _int_counts(s.tdc, n), _int_counts(s.tac, n), _int_counts(s.pac, n, 22)
-    return [(int(s.time_ns[i]), topic, cdr.biotac(int(s.time_ns[i]), frame, int(pdc[i]),
-                                                   int(tdc[i]), int(tac[i]), pac[i].tolist(),
-                                                   el[i].tolist())) for i in range(n)]
+    for a in range(0, n, block):
+        b = min(n, a + block)
+
+        def part(v, width=None, a=a, b=b):
+            return _int_counts(None if v is None else v[a:b], b - a, width)
+
+        el, pdc, tdc, tac = part(s.electrodes, 19), part(s.pdc), part(s.tdc), part(s.tac)
+        pac = part(s.pac, 22)
+        for i in range(b - a):
+            t = int(s.time_ns[a + i])
+            yield (t, topic, cdr.biotac(t, frame, int(pdc[i]), int(tdc[i]), int(tac[i]),
+                                        pac[i].tolist(), el[i].tolist()))
 
 
 def _wrench_msgs(topic: str, frame: str, t: np.ndarray, w: np.ndarray
-                 ) -> list[tuple[int, str, bytes]]:
+                 ) -> Iterator[tuple[int, str, bytes]]:
     from stages.logs import cdr
 
-    return [(int(t[i]), topic, cdr.wrench_stamped(int(t[i]), frame, w[i].tolist()))
-            for i in range(len(t))]
+    return ((int(t[i]), topic, cdr.wrench_stamped(int(t[i]), frame, w[i].tolist()))
+            for i in range(len(t)))
 
 
 def absent_fields(rec: Recording) -> str:
@@ -268,16 +278,19 @@ def in_ft_frame(rec: Recording, m: Mapping) -> np.ndarray:
 
 
 def _write(path: Path, topics: dict[str, str], metadata: dict[str, dict],
-           msgs: list[tuple[int, str, bytes]]) -> None:
+           streams: list[Iterable[tuple[int, str, bytes]]]) -> None:
+    """The log from ``streams``, each in time order (a topic's messages, made as they are
+    written: memory is the arrays they come from), merged by (time, topic order)."""
+    import heapq
+
     from stages.logs.mcap_io import RawLogWriter
 
     order = {t: k for k, t in enumerate(topics)}
-    msgs.sort(key=lambda x: (x[0], order[x[1]]))
     with open(path, "wb") as f:
         w = RawLogWriter(f, topics)
         for name, rec in metadata.items():
             w.metadata(name, rec)
-        for t, topic, data in msgs:
+        for t, topic, data in heapq.merge(*streams, key=lambda x: (x[0], order[x[1]])):
             w.write(topic, t, data)
         w.finish()
 
@@ -292,19 +305,21 @@ def write_session(rec: Recording, m: Mapping, session: int, path: Path) -> dict:
 
     if not rec.events:
         raise IngestError(rec.source, f"no trial events on {m.trials.topic or m.trials.file}")
-    msgs = []
+    msgs: list = []
+    streams: list = [msgs]
     for (_name, s), topic, frame in zip(rec.biotacs.items(), ("/biotac/left", "/biotac/right"),
                                         ("left", "right"), strict=True):
-        msgs += _biotac_msgs(topic, frame, s)
-    msgs += _wrench_msgs("/object/wrench", "ft_sensor", rec.wrench_t, in_ft_frame(rec, m))
+        streams.append(_biotac_msgs(topic, frame, s))
+    streams.append(_wrench_msgs("/object/wrench", "ft_sensor", rec.wrench_t,
+                                in_ft_frame(rec, m)))
     topics = dict(PERTURBATION_TOPICS)
     if rec.joints:
         topics["/wam/joint_states"] = "sensor_msgs/msg/JointState"
         check_times(f"{rec.source.name}, topic {m.joint_topic}",
                     np.array([j[0] for j in rec.joints], np.int64), False, False)
-        msgs += [(t, "/wam/joint_states", cdr.joint_state(t, "wam_base", names, pos.tolist(),
-                                                          vel.tolist(), eff.tolist()))
-                 for t, names, pos, vel, eff in rec.joints]
+        streams.append([(t, "/wam/joint_states", cdr.joint_state(
+            t, "wam_base", names, pos.tolist(), vel.tolist(), eff.tolist()))
+            for t, names, pos, vel, eff in rec.joints])
     trials = set()
     for ev in rec.events:
         try:
@@ -326,7 +341,8 @@ def write_session(rec: Recording, m: Mapping, session: int, path: Path) -> dict:
         "absent_fields": absent_fields(rec)}, "ingest": provenance(rec, m)}
     if rec.joints:
         meta["session"]["joint_rate_hz"] = _rate(np.array([j[0] for j in rec.joints]))
-    _write(path, topics, meta, msgs)
+    msgs.sort(key=lambda x: x[0])
+    _write(path, topics, meta, streams)
     return {"trials": len(trials), "frames": len(next(iter(rec.biotacs.values())).time_ns)}
 
 
@@ -528,12 +544,11 @@ def write_presses(rec: Recording, m: Mapping, path: Path) -> dict:
     topics |= {f"/biotac/{n}/no_contact": "mfm_msgs/msg/BioTac" for n in rec.baselines}
     topics |= {PRESS_WRENCH: "geometry_msgs/msg/WrenchStamped",
                PRESS_EVENTS: "mfm_msgs/msg/ContactEvent"}
-    msgs = []
-    for n, s in rec.biotacs.items():
-        msgs += _biotac_msgs(f"/biotac/{n}", n, s)
-    for n, s in rec.baselines.items():
-        msgs += _biotac_msgs(f"/biotac/{n}/no_contact", n, s)
-    msgs += _wrench_msgs(PRESS_WRENCH, m.wrench.frame, rec.wrench_t, in_ft_frame(rec, m))
+    msgs: list = []
+    streams: list = [_biotac_msgs(f"/biotac/{n}", n, s) for n, s in rec.biotacs.items()]
+    streams += [_biotac_msgs(f"/biotac/{n}/no_contact", n, s) for n, s in rec.baselines.items()]
+    streams += [_wrench_msgs(PRESS_WRENCH, m.wrench.frame, rec.wrench_t, in_ft_frame(rec, m)),
+                msgs]
     for k, (c, finger) in enumerate(zip(seg.contacts, seg.fingers, strict=True)):
         marks = [(c.start_ns, "contact_start"), (c.end_ns, "contact_end")]
         if c.tare:
@@ -556,7 +571,8 @@ def write_presses(rec: Recording, m: Mapping, path: Path) -> dict:
     if tr.rest_s is not None:   # the reference is written in the sensor's frame, sign applied
         meta["presses"]["force_rest_level_n"] = json.dumps(
             np.round(in_ft_frame_vec(seg.level, m), 9).tolist())
-    _write(path, topics, meta, msgs)
+    msgs.sort(key=lambda x: x[0])
+    _write(path, topics, meta, streams)
     return {"contacts": len(seg.contacts),
             "tared": sum(c.tare is not None for c in seg.contacts),
             "frames": len(next(iter(rec.biotacs.values())).time_ns),
@@ -576,7 +592,7 @@ def read_back(path: Path, m: Mapping) -> list[str]:
                 raise IngestError(m.path, f"no trial passes tactile.trials' checks (first: "
                                           f"{errs[0].what if errs else 'none'})")
             return [e.what if e.trial is None else f"trial {e.trial}: {e.what}" for e in errs]
-        scan = scan_mcap(path)
+        scan = scan_mcap(path, set())     # CRCs and structure; no payload kept
         if scan.damage():
             raise IngestError(path, scan.damage())
         return []

@@ -2,14 +2,17 @@
 
 Only a paper-profile report is published unless ``--allow-smoke`` is given: reports/ is what the
 repository shows as its current results. reports/README.md is kept; everything else in
-reports/ is replaced, so no figure of an older report lingers.
+reports/ is replaced, so no figure of an older report lingers. The new report is written beside
+reports/ and swapped in whole: a signal or a full disk leaves the old one as it was.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import shutil
+import signal
 import sys
 from pathlib import Path
 
@@ -39,13 +42,55 @@ def main(argv: list[str] | None = None) -> int:
     if missing:
         print(f"mfm publish: {src} lacks {', '.join(missing)}", file=sys.stderr)
         return 2
-    dest.mkdir(exist_ok=True)
-    for old in dest.iterdir():
-        if old.name != "README.md":
-            shutil.rmtree(old) if old.is_dir() and not old.is_symlink() else old.unlink()
-    for item in ITEMS:
-        s = src / item
-        (shutil.copytree if s.is_dir() else shutil.copyfile)(s.resolve(), dest / item)
+    from pipeline.workspace import make_writable_and_remove, stop_on_signals, swap_in
+
+    # written beside reports/ and swapped in whole: a Ctrl-C or SIGTERM during the copy leaves
+    # the old report as it was, never half of the new one
+    new = dest.with_name(f".{dest.name}.new-{os.getpid()}")
+    for stale in dest.parent.glob(f".{dest.name}.*-*"):    # a publish killed with SIGKILL
+        pid = stale.name.rsplit("-", 1)[-1]
+        if pid.isdigit() and not _alive(int(pid)):
+            make_writable_and_remove(stale)
+    try:
+        with stop_on_signals():
+            make_writable_and_remove(new)
+            new.mkdir(parents=True)
+            if (dest / "README.md").is_file():
+                shutil.copyfile(dest / "README.md", new / "README.md")
+            for item in ITEMS:
+                s = src / item
+                (shutil.copytree if s.is_dir() else shutil.copyfile)(s.resolve(), new / item)
+            swap_in(new, dest)
+    except KeyboardInterrupt as e:          # Ctrl-C, or SIGTERM/SIGHUP (pipeline.workspace)
+        make_writable_and_remove(new)
+        signum = getattr(e, "signum", signal.SIGINT)
+        state = ("the new report is in place, whole" if (dest / "numbers.json").exists()
+                 and not new.exists() and _same(src / "numbers.json", dest / "numbers.json")
+                 else f"{dest}/ is as it was")
+        print(f"mfm publish: stopped by signal {signum}; {state}", file=sys.stderr)
+        return 128 + signum
+    except OSError as e:
+        make_writable_and_remove(new)
+        print(f"mfm publish: {e.filename or dest}: {e.strerror or e}; {dest}/ is as it was",
+              file=sys.stderr)
+        return 2
     print(f"mfm publish: {profile} report copied to {dest}/ "
           f"({len(list((dest / 'figures').glob('*.png')))} figures)")
     return 0
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        pass
+    return True
+
+
+def _same(a: Path, b: Path) -> bool:
+    try:
+        return a.read_bytes() == b.read_bytes()
+    except OSError:
+        return False

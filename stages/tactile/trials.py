@@ -221,6 +221,9 @@ def read_session(path: str | Path, ingest: Ingest, limits: Limits) -> tuple[
                                    time_ns=t0))
     streams = [_biotac(scan, topic, ingest) for topic in ingest.biotac_topics]
     wt, wv = _wrench(scan, ingest.wrench_topic)
+    if scan.truncated_at_ns is None and not scan.damaged:   # a damaged file lost some of it
+        check_metadata(path, dict(scan.metadata.get("session", {})), ingest, limits,
+                       [s["time"] for s in streams], wt, None if dup else len(by_trial))
     for topic, t in [(tp, s["time"]) for tp, s in zip(ingest.biotac_topics, streams,
                                                        strict=True)] + [(ingest.wrench_topic, wt)]:
         for when in _backwards(t):  # every one: each lands in its own trial (or the file)
@@ -317,6 +320,51 @@ def read_session(path: str | Path, ingest: Ingest, limits: Limits) -> tuple[
     errs = [bad[t] for t in sorted(bad)] + lost_spans
     data.dropped = [{"file": path.name, "trial": e.trial, "reason": e.what} for e in errs]
     return data, errs
+
+
+#: How far a session's stated rates may lie from its stamps.
+RATE_TOLERANCE = 0.02
+
+
+def _rate_hz(t: np.ndarray) -> float:
+    return 1e9 / float(np.median(np.diff(t))) if len(t) > 1 else float("nan")
+
+
+def check_metadata(path: Path, meta: dict, ingest: Ingest, limits: Limits,
+                   biotac_t: list[np.ndarray], wrench_t: np.ndarray,
+                   n_trials: int | None) -> None:
+    """A session's metadata against its own data (the fields the stages rely on): the trial
+    count against the trial events, the wrench rate against the wrench's stamps, and the BioTac
+    frames against the frame the trials are cut in (``limits.frame_s``). A LogError names the
+    field, the data and what was expected."""
+    if "trials" in meta and n_trials is not None:    # None: duplicate ids, said per trial
+        try:
+            stated = int(meta["trials"])
+        except ValueError:
+            raise LogError(path, f"its metadata's trials = {meta['trials']!r} is not a "
+                                 f"number") from None
+        if stated != n_trials:
+            raise LogError(path, f"its metadata says {stated} trials, but its trial events "
+                                 f"hold {n_trials} (a session edited or copied together from "
+                                 f"others?)", topic=ingest.events_topic)
+    if "wrench_rate_hz" in meta and len(wrench_t) > 1:
+        try:
+            stated_hz = float(meta["wrench_rate_hz"])
+        except ValueError:
+            stated_hz = float("nan")
+        got = _rate_hz(wrench_t)
+        if np.isfinite(stated_hz) and not abs(got - stated_hz) <= RATE_TOLERANCE * stated_hz:
+            raise LogError(path, f"the wrench's stamps come at {got:.1f} Hz, but the session's "
+                                 f"metadata says wrench_rate_hz = {meta['wrench_rate_hz']} "
+                                 f"(expected within {RATE_TOLERANCE:.0%})",
+                           topic=ingest.wrench_topic)
+    for topic, t in zip(ingest.biotac_topics, biotac_t, strict=True):
+        got = _rate_hz(t)
+        want = 1.0 / limits.frame_s
+        if len(t) > 1 and not abs(got - want) <= RATE_TOLERANCE * want:
+            raise LogError(path, f"the BioTac frames come at {got:.1f} Hz, but the trials are "
+                                 f"cut in {limits.frame_s * 1e3:g} ms frames ({want:g} Hz, the "
+                                 f"sensor's rate; docs/raw-logs.md)", topic=topic)
 
 
 def absent_fields(session_meta: dict) -> str:

@@ -111,8 +111,9 @@ def cleat_summary(run: dict) -> dict:
 
 
 def _rate(run: dict) -> float:
-    """The run's control rate (Hz), from its metadata."""
-    return float(run["meta"].get("control_hz", 500))
+    """The run's control rate (Hz): its metadata's, checked against its stamps when read
+    (stages/dlo/logs.py: check_run_metadata), or the stamps' when it states none."""
+    return float(run["rate_hz"])
 
 
 def json_value(text: str, kind: type = list):

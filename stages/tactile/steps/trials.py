@@ -35,11 +35,13 @@ def read_one(job: dict) -> dict:
     return {"data": data, "errors": [str(e) for e in errors], "sha256": digest}
 
 
-def check_sessions(folder, files: list, results: list[dict], expected: int) -> None:
+def check_sessions(folder, files: list, results: list[dict], expected: int,
+                   protocol: str | None = None, contact_angle_deg: float | None = None) -> None:
     """The session files are the protocol's sessions, each once: the name, the file's session
-    metadata and its trial events agree on the session number; no two files are the same
-    recording; sessions 1..expected are all there and no other. Raises an MFMError naming the
-    files."""
+    metadata and its trial events agree on the session number; the metadata's protocol is the
+    folder's and its contact angle the protocol's (a Chapter 2 session copied among Chapter
+    3's); no two files are the same recording; sessions 1..expected are all there and no other.
+    Raises an MFMError naming the files."""
     by_hash: dict[str, str] = {}
     by_session: dict[int, str] = {}
     problems: list[str] = []
@@ -53,6 +55,7 @@ def check_sessions(folder, files: list, results: list[dict], expected: int) -> N
         d = r.get("data")
         if d is None:
             continue
+        problems += _protocol_problems(name, d.session_meta, protocol, contact_angle_deg)
         ids = set()
         m = SESSION_NAME.search(name)
         if m:
@@ -94,8 +97,29 @@ def check_sessions(folder, files: list, results: list[dict], expected: int) -> N
         raise MFMError(f"{folder}: " + "; ".join(problems))
 
 
+def _protocol_problems(name: str, meta: dict, protocol: str | None,
+                       contact_angle_deg: float | None) -> list[str]:
+    out = []
+    stated = meta.get("protocol")
+    if protocol is not None and stated is not None and stated != protocol:
+        out.append(f"{name}: its metadata says protocol {stated}, but it lies in the {protocol} "
+                   f"folder (a session of the other chapter copied here?)")
+    angle = meta.get("contact_angle_deg")
+    if contact_angle_deg is not None and angle not in (None, "", "none"):
+        try:
+            ok = abs(float(angle) - contact_angle_deg) <= 0.5
+        except ValueError:
+            ok = False
+        if not ok:
+            out.append(f"{name}: its metadata says contact_angle_deg = {angle}, but the "
+                       f"protocol's is {contact_angle_deg:g} "
+                       f"(tactile.protocol.{protocol}.contact_angle_deg)")
+    return out
+
+
 @stage("tactile.trials", foreach=["ch2", "ch3"], inputs=["tactile.record@{item}"],
-       params=["tactile.ingest", "tactile.trials", "tactile.protocol.{item}.sessions"],
+       params=["tactile.ingest", "tactile.trials", "tactile.protocol.{item}.sessions",
+               "tactile.protocol.{item}.contact_angle_deg"],
        outputs=["trials.parquet", "electrodes.npy", "pdc.npy", "wrench.npy", "time_ns.npy",
                 "trial_row.npy"])
 def trials(ctx) -> None:
@@ -126,7 +150,8 @@ def trials(ctx) -> None:
     if fatal:
         raise MFMError(fatal[0] + (f" (and {len(fatal) - 1} more files)" if len(fatal) > 1
                                    else ""))
-    check_sessions(folder, files, results, int(ctx.params[f"tactile.protocol.{P}.sessions"]))
+    check_sessions(folder, files, results, int(ctx.params[f"tactile.protocol.{P}.sessions"]),
+                   P, float(ctx.params[f"tactile.protocol.{P}.contact_angle_deg"]))
     rows, parts, dropped, messages, absent = [], [], [], 0, {}
     for r in results:
         d = r["data"]
