@@ -33,7 +33,7 @@ from .hashing import sha256_file
 from .lockfile import write_json_atomic
 from .runcache import OBJECTS, RunCache, adopt, link_or_copy, object_path, read_meta
 from .states import State
-from .workspace import Layout, make_writable_and_remove
+from .workspace import Layout, alive, make_writable_and_remove
 
 
 def lock_files(layout: Layout) -> list[Path]:
@@ -243,18 +243,9 @@ def _remove_stale_parts(rem: Path) -> None:
             pid = int(part.name.rsplit(".", 2)[-2])
         except ValueError:
             continue
-        if pid != os.getpid() and _alive(pid):
+        if pid != os.getpid() and alive(pid):
             continue
         part.unlink(missing_ok=True)
-
-
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
     return True
 
 

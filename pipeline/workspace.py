@@ -106,9 +106,9 @@ class RunLock:
         left = os.pread(fd, 512, 0).decode(errors="replace").strip()
         if left:
             pid = left.split(",")[0].removeprefix("pid ").strip()
-            alive = pid.isdigit() and _alive(int(pid))
+            living = pid.isdigit() and alive(int(pid))
             self.echo(f"mfm: taking over the run lock left by a run that did not finish "
-                      f"({left}{'' if alive else '; that process is gone'}); its unfinished "
+                      f"({left}{'' if living else '; that process is gone'}); its unfinished "
                       f"stages were not kept")
         os.ftruncate(fd, 0)
         info = f"pid {os.getpid()}, started {time.strftime('%Y-%m-%d %H:%M:%S')}, " + " ".join(
@@ -132,7 +132,8 @@ class RunLock:
             self.fd = None
 
 
-def _alive(pid: int) -> bool:
+def alive(pid: int) -> bool:
+    """Whether process ``pid`` exists (another user's counts)."""
     try:
         os.kill(pid, 0)  # PermissionError: alive, another user's
     except ProcessLookupError:

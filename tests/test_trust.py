@@ -17,18 +17,11 @@ import time
 from pathlib import Path
 
 import pytest
-from conftest import REPO, TOY, TOY_PARAMS, Workspace, project_workspace
+from conftest import REPO, TOY_PARAMS, Workspace, project_workspace
 from test_engine import RECORDING
+from test_store import toy
 
 ALL = ["gen", "square@p", "square@q", "side", "total"]
-
-
-def toy(root: Path) -> Workspace:
-    w = Workspace(root)
-    for rel, text in TOY.items():
-        w.write(rel, text)
-    w.params(TOY_PARAMS)
-    return w
 
 
 def cache_state(ws: Workspace) -> list[str]:

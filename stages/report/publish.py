@@ -42,14 +42,14 @@ def main(argv: list[str] | None = None) -> int:
     if missing:
         print(f"mfm publish: {src} lacks {', '.join(missing)}", file=sys.stderr)
         return 2
-    from pipeline.workspace import make_writable_and_remove, stop_on_signals, swap_in
+    from pipeline.workspace import alive, make_writable_and_remove, stop_on_signals, swap_in
 
     # written beside reports/ and swapped in whole: a Ctrl-C or SIGTERM during the copy leaves
     # the old report as it was, never half of the new one
     new = dest.with_name(f".{dest.name}.new-{os.getpid()}")
     for stale in dest.parent.glob(f".{dest.name}.*-*"):    # a publish killed with SIGKILL
         pid = stale.name.rsplit("-", 1)[-1]
-        if pid.isdigit() and not _alive(int(pid)):
+        if pid.isdigit() and not alive(int(pid)):
             make_writable_and_remove(stale)
     try:
         with stop_on_signals():
@@ -77,16 +77,6 @@ def main(argv: list[str] | None = None) -> int:
     print(f"mfm publish: {profile} report copied to {dest}/ "
           f"({len(list((dest / 'figures').glob('*.png')))} figures)")
     return 0
-
-
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        pass
-    return True
 
 
 def _same(a: Path, b: Path) -> bool:
