@@ -9,7 +9,7 @@ TORCH  := torch==2.13.0
 RUNTIME_STAMP := $(VENV)/.mfm-runtime
 DEV_STAMP     := $(VENV)/.mfm-dev
 
-.PHONY: repro smoke test lint bench clean-venv
+.PHONY: setup repro smoke test lint bench clean-venv
 .DEFAULT_GOAL := test
 
 $(BIN)/python:
@@ -24,6 +24,8 @@ $(RUNTIME_STAMP): pyproject.toml | $(BIN)/python
 $(DEV_STAMP): pyproject.toml $(RUNTIME_STAMP)
 	$(BIN)/pip install --quiet -e '.[dev,dask]' --config-settings editable_mode=compat
 	touch $@
+
+setup: $(RUNTIME_STAMP)
 
 repro: $(RUNTIME_STAMP)
 	$(BIN)/mfm run --profile paper

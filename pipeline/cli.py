@@ -106,13 +106,22 @@ def _fmt_s(x: float | None) -> str:
     return f"{x:.2f} s" if x < 120 else f"{x / 60:.1f} min"
 
 
+def _profile_line(args: argparse.Namespace, eng) -> str:
+    """The first line of run and status: the profile and --sets in force, and whether they
+    came from the last run (no --profile given) or from the command line."""
+    src = "" if args.profile else " (from the last run)" if eng.lock.get("profile") else ""
+    sets = "".join(f" --set {k}={json.dumps(v)}" for k, v in eng.params.overrides.items())
+    return f"profile {eng.params.profile}{src}{sets}"
+
+
 def cmd_run(args: argparse.Namespace) -> int:
     from .states import Result
 
-    eng = _engine(args, lock_defaults=False, executor=args.executor, workers=args.workers,
+    # like status: without --profile, the last run's profile and --sets (a smoke workspace
+    # rerun with a bare `mfm run` stays smoke instead of starting hours of paper stages)
+    eng = _engine(args, lock_defaults=True, executor=args.executor, workers=args.workers,
                   checksum=args.checksum)
-    extra = f", --set {' '.join(args.overrides)}" if args.overrides else ""
-    print(f"profile {eng.params.profile}{extra}", file=sys.stderr)
+    print(_profile_line(args, eng), file=sys.stderr)
     rep = eng.run(args.targets, jobs=max(1, args.jobs), force=args.force,
                   downstream=args.downstream, keep_going=args.keep_going, dry_run=args.dry_run)
     if not args.dry_run:
@@ -143,9 +152,7 @@ def cmd_status(args: argparse.Namespace) -> int:
     decisions = eng.status(args.targets)
     stale = [d for d in decisions if d.state not in (UP_TO_DATE, FROZEN)]
     if not args.quiet:
-        src = "" if args.profile else " (from the last run)" if eng.lock.get("profile") else ""
-        sets = "".join(f" --set {k}={json.dumps(v)}" for k, v in eng.params.overrides.items())
-        print(f"profile {eng.params.profile}{src}{sets}")
+        print(_profile_line(args, eng))
         for d in decisions:
             if d.state == FROZEN and d.reasons:
                 print(f"frozen  {d.name}: {'; '.join(d.reasons)}")

@@ -418,3 +418,22 @@ def test_the_dry_run_plan_is_what_the_run_does(tmp_path):
     # --force: every target reruns (a recording only when named)
     p = plan(ws, "--force")
     assert p == did(ws, "--force") and "record" not in p and set(p.values()) == {"ran"}
+
+
+# -- `mfm run` without --profile: the last run's profile and --sets (issue 32, item 3) ---------
+
+
+def test_a_bare_run_keeps_the_last_runs_profile_and_says_so(tmp_path):
+    ws = toy(tmp_path / "ws")
+    ws.mfm("run", "--profile", "smoke", "--set", "square.offset=7")
+    assert ws.out("gen", "x.txt").read_text() == "2"          # smoke: gen.n = 2
+    r = ws.mfm("run")
+    assert r.stderr.splitlines()[0] == ("profile smoke (from the last run) --set "
+                                        "square.offset=7")
+    assert ws.counts(*ALL) == dict.fromkeys(ALL, 1)            # nothing reran
+    assert ws.mfm("status").stdout.splitlines()[0] == r.stderr.splitlines()[0]
+    r = ws.mfm("run", "--profile", "paper")                    # another profile: said
+    assert r.stderr.splitlines()[0] == "profile paper"
+    assert ws.out("gen", "x.txt").read_text() == "3"
+    r = ws.mfm("run", "--set", "square.offset=1")              # --set alone: the last profile
+    assert r.stderr.splitlines()[0].startswith("profile paper (from the last run)")
