@@ -28,7 +28,7 @@ from pathlib import Path
 from typing import Any
 
 from .errors import MFMError
-from .process import die_with_parent, limit_threads
+from .process import die_with_parent, limit_threads, pin_isa
 from .registry import Stage
 
 METRICS_FILE = "metrics.json"
@@ -115,6 +115,7 @@ def child_main(conn: Any, job: Job) -> None:
         if signal.getsignal(sig) is not signal.SIG_IGN:         # its own; nohup's stays
             signal.signal(sig, signal.SIG_DFL)
     st = job.stage
+    pin_isa(str(job.params.get("isa", "portable")))  # before anything loads torch or MKL
     threads = int(job.params.get("threads", 1))
     _limiter = limit_threads(threads)  # noqa: F841 - kept alive for the stage's run
     os.chdir(job.root)

@@ -219,7 +219,10 @@ def cmd_verify(args: argparse.Namespace) -> int:
     ok, lines = verify(_layout(args), args.targets, jobs=max(1, args.jobs),
                        executor=args.executor, workers=args.workers, keep=args.keep)
     print("\n".join(lines))
-    print("verify: all outputs identical" if ok else "verify: outputs differ (see above)")
+    equiv = any(ln.startswith("equiv ") for ln in lines)
+    print("verify: outputs differ (see above)" if not ok else
+          "verify: every output identical or equivalent on another CPU kind within its "
+          "declared tolerances" if equiv else "verify: all outputs identical")
     return 0 if ok else 1
 
 

@@ -79,6 +79,13 @@ def configure_torch(threads: int, seed: int) -> Any:
     ``ctx.map`` worker that uses torch calls it itself (a worker is another process)."""
     import torch
 
+    from .process import TORCH_CAPABILITIES
+
+    level = os.environ.get("MFM_ISA", "native")
+    got = torch.backends.cpu.get_cpu_capability()
+    if got not in TORCH_CAPABILITIES.get(level, (got,)):
+        raise MFMError(f"isa = {level!r}, but torch dispatches to {got}: torch was loaded "
+                       f"before the stage's process pinned its kernels (process.pin_isa)")
     torch.set_num_threads(threads)
     torch.use_deterministic_algorithms(True)
     torch.manual_seed(seed)
@@ -98,11 +105,13 @@ def _call_by_name(root: str, module: str, qualname: str, item: Any) -> Any:
 _LIMITER: list[Any] = []
 
 
-def _worker_init(threads: int, parent_pid: int | None = None) -> None:
-    """A ``ctx.map`` pool worker: dies with the stage process, runs ``threads`` threads."""
-    from .process import die_with_parent, limit_threads
+def _worker_init(threads: int, parent_pid: int | None = None, isa: str = "portable") -> None:
+    """A ``ctx.map`` pool worker: dies with the stage process, runs ``threads`` threads with
+    the stage's instruction-set pin."""
+    from .process import die_with_parent, limit_threads, pin_isa
 
     die_with_parent(parent_pid)
+    pin_isa(isa)
     _LIMITER.append(limit_threads(threads))
 
 
@@ -214,7 +223,7 @@ class Context:
                     max_workers=self.workers,
                     mp_context=multiprocessing.get_context("spawn"),
                     initializer=_worker_init,
-                    initargs=(self.threads, os.getpid()),
+                    initargs=(self.threads, os.getpid(), os.environ.get("MFM_ISA", "native")),
                 )
         return self._executor
 

@@ -141,7 +141,7 @@ def _cpu_model() -> str:
 
 
 @lru_cache(maxsize=8)
-def _environment(threads: int) -> tuple[tuple[str, Any], ...]:
+def _environment(threads: int, isa: str) -> tuple[tuple[str, Any], ...]:
     import platform
 
     return (
@@ -152,12 +152,22 @@ def _environment(threads: int) -> tuple[tuple[str, Any], ...]:
         ("cpu", _cpu_model()),
         ("cpu_flags", cpu_flags()),
         ("threads", threads),
+        ("isa", isa),
     )
 
 
-def environment(threads: int) -> dict[str, Any]:
-    """The software and hardware facts that can change a stage's output bytes.
+def environment(threads: int, isa: str = "portable") -> dict[str, Any]:
+    """The software and hardware facts that can change a stage's output bytes, with the
+    instruction-set pin the stage ran under (process.pin_isa).
 
     Versions come from package metadata, so nothing heavy is imported.
     """
-    return dict(_environment(threads))
+    return dict(_environment(threads, isa))
+
+
+def cpu_kind(env: dict[str, Any] | None) -> tuple[str, tuple[str, ...]] | None:
+    """What makes two machines "the same CPU kind" for byte identity: the model name and the
+    vector instruction sets it has (None when a record has no environment)."""
+    if not env or "cpu" not in env:
+        return None
+    return str(env["cpu"]), tuple(env.get("cpu_flags") or ())

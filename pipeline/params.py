@@ -15,9 +15,10 @@ from .errors import MFMError
 
 #: Keys every stage's identity includes: the seed its RNGs derive from and the thread count that
 #: changes floating-point results of torch and BLAS.
-ENGINE_KEYS = ("seed", "threads")
-ENGINE_DEFAULTS: dict[str, Any] = {"seed": 0, "threads": 1}
-ENGINE_RANGES = {"seed": "int [0, 9223372036854775807]", "threads": "int [1, 1024]"}
+ENGINE_KEYS = ("seed", "threads", "isa")
+ENGINE_DEFAULTS: dict[str, Any] = {"seed": 0, "threads": 1, "isa": "portable"}
+ENGINE_RANGES = {"seed": "int [0, 9223372036854775807]", "threads": "int [1, 1024]",
+                 "isa": "str portable|native"}
 
 
 def flatten(table: dict[str, Any], prefix: str = "") -> dict[str, Any]:

@@ -427,7 +427,7 @@ class Engine:
             "metrics": result.get("metrics", {}),
             "wall_time_s": round(wall, 4),
             "peak_memory_mb": result.get("peak_mb"),
-            "env": environment(int(self.params.values["threads"])),
+            "env": environment(int(self.params.values["threads"]), str(self.params.values["isa"])),
             "ran_at": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
         }
         if st.recording:

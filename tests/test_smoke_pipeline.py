@@ -141,3 +141,24 @@ def test_without_the_checkpoint_outputs_still_name_no_folder(smoke, tmp_path):
     moved = copy_workspace(ws, tmp_path / "b" / "ws")
     r = moved.mfm("verify", "tactile.force_benchmark@ch3", "report", timeout=900)
     assert "ok    tactile.force_benchmark@ch3" in r.stdout and "ok    report" in r.stdout
+
+
+def test_the_smoke_outputs_match_the_manifest_of_this_cpu_kind(smoke):
+    """Byte for byte the outputs tests/smoke_manifest.json records for this CPU kind; on a kind
+    it does not hold yet, which stages hold and which differ is said (and the run can be added:
+    `python tests/smoke_manifest.py --write WORKSPACE`)."""
+    import warnings
+
+    import smoke_manifest as sm
+
+    kind, diffs, must = sm.compare(smoke.lock(), (CHECKPOINT / "model.ckpt.index").exists())
+    assert diffs, "tests/smoke_manifest.json holds no CPU kind"
+    if must is not None:
+        assert diffs[must] == [], (
+            f"on {kind} these stages' smoke outputs differ from tests/smoke_manifest.json: "
+            f"{diffs[must]}; if the change is meant to change them, refresh the manifest "
+            f"(python tests/smoke_manifest.py --write WORKSPACE)")
+        return
+    warnings.warn(f"a CPU kind tests/smoke_manifest.json does not hold yet: {kind}; against "
+                  + "; ".join(f"{k}: {len(v)} stages differ ({', '.join(v) or 'none'})"
+                              for k, v in diffs.items()), stacklevel=1)

@@ -437,3 +437,70 @@ def test_a_bare_run_keeps_the_last_runs_profile_and_says_so(tmp_path):
     assert ws.out("gen", "x.txt").read_text() == "3"
     r = ws.mfm("run", "--set", "square.offset=1")              # --set alone: the last profile
     assert r.stderr.splitlines()[0].startswith("profile paper (from the last run)")
+
+
+# -- verify across CPU kinds: identical, equivalent within declared tolerances, differs --------
+
+JITTER = """
+    import json
+    import os
+    import numpy as np
+    from pipeline import stage
+
+    @stage("jit", params=["jit.n"], outputs=["v.npy", "w.txt"])
+    def jit(ctx):
+        # a kernel difference of another CPU: TOY_JITTER moves the last digits
+        j = float(os.environ.get("TOY_JITTER", "0"))
+        np.save(ctx.out / "v.npy", np.array([1.0, 2.0]) + j)
+        tamper = os.environ.get("TOY_TAMPER", "")
+        (ctx.out / "w.txt").write_text(f"constant{tamper}")
+        ctx.metrics({"m": 1.0 + j, "n": ctx.params["jit.n"]})
+"""
+
+
+def jitter_ws(root: Path) -> Workspace:
+    ws = Workspace(root)
+    ws.write("toy/jit.py", JITTER)
+    ws.write("toy/registry.py", "import toy.jit  # noqa\n")
+    ws.params("""
+        [jit]
+        n = 1
+
+        [mfm.tolerances.jit]
+        "metrics.m" = 1e-3
+        "v.npy" = 1e-3
+    """)
+    ws.mfm("run")
+    return ws
+
+
+def fake_other_cpu(ws: Workspace) -> None:
+    lock = ws.lock()
+    lock["stages"]["jit"]["env"]["cpu"] = "Imaginary CPU 9000"
+    lock["stages"]["jit"]["env"]["cpu_flags"] = ["avx2", "avx512f"]
+    (ws.root / "artifacts" / "mfm.lock").write_text(json.dumps(lock))
+
+
+def test_verify_says_identical_equivalent_or_differs(tmp_path):
+    ws = jitter_ws(tmp_path / "ws")
+    r = ws.mfm("verify")
+    assert r.returncode == 0 and "ok    jit: 3 files identical" in r.stdout
+    # the same CPU kind: a moved metric differs, whatever its tolerance
+    r = ws.mfm("verify", check=False, env={"TOY_JITTER": "1e-6"})
+    assert r.returncode == 1 and "FAIL  jit: 2 of 3 files differ (on the CPU kind that made " \
+        "the lock: bytes must match)" in r.stdout
+    # another CPU kind, inside the declared tolerances: equivalent, the largest deviation said
+    fake_other_cpu(ws)
+    r = ws.mfm("verify", env={"TOY_JITTER": "1e-6"})
+    assert "equiv jit: 1 files identical, 2 equivalent on another CPU kind (the lock's: " \
+           "Imaginary CPU 9000 [avx2, avx512f]" in r.stdout
+    assert re.search(r"largest deviation (metrics\.m|v\.npy) 1e-06 of its tolerance 0\.001",
+                     r.stdout), r.stdout
+    assert "every output identical or equivalent on another CPU kind" in r.stdout
+    # beyond the tolerance: differs
+    r = ws.mfm("verify", check=False, env={"TOY_JITTER": "0.01"})
+    assert r.returncode == 1 and "beyond what the stage declares" in r.stdout
+    assert "tolerance 0.001" in r.stdout
+    # a tampered output (a file with no tolerance) differs, however small the jitter
+    r = ws.mfm("verify", check=False, env={"TOY_JITTER": "1e-6", "TOY_TAMPER": "!"})
+    assert r.returncode == 1 and "w.txt" in r.stdout and "no tolerance declared" in r.stdout
