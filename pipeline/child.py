@@ -100,9 +100,28 @@ def disk_full(e: BaseException, job: Job) -> str | None:
             f"was kept)")
 
 
+def _stage_log(name: str, logf: Any):
+    """The stage's logger: everything to its log file, warnings also to the terminal (a
+    record marked ``file_only`` - a named error's traceback - to the file alone)."""
+    import logging
+
+    log = logging.getLogger(f"mfm.{name}")
+    log.handlers.clear()
+    log.propagate = False
+    log.setLevel(logging.INFO)
+    fh = logging.StreamHandler(logf)
+    fh.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(message)s"))
+    log.addHandler(fh)
+    sh = logging.StreamHandler(sys.__stderr__)
+    sh.setFormatter(logging.Formatter(f"  [{name}] %(message)s"))
+    sh.setLevel(logging.WARNING)
+    sh.addFilter(lambda record: not getattr(record, "file_only", False))
+    log.addHandler(sh)
+    return log
+
+
 def child_main(conn: Any, job: Job) -> None:
     """Run one stage in this (forked) process and send the result back over ``conn``."""
-    import logging
     import resource
     import traceback
 
@@ -122,18 +141,7 @@ def child_main(conn: Any, job: Job) -> None:
     logf = open(job.log, "w", buffering=1)
     sys.stdout = _Tee(sys.__stdout__, logf)  # type: ignore[assignment]
     sys.stderr = _Tee(sys.__stderr__, logf)  # type: ignore[assignment]
-    log = logging.getLogger(f"mfm.{st.name}")
-    log.handlers.clear()
-    log.propagate = False
-    log.setLevel(logging.INFO)
-    fh = logging.StreamHandler(logf)
-    fh.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(message)s"))
-    log.addHandler(fh)
-    sh = logging.StreamHandler(sys.__stderr__)
-    sh.setFormatter(logging.Formatter(f"  [{st.name}] %(message)s"))
-    sh.setLevel(logging.WARNING)
-    sh.addFilter(lambda record: not getattr(record, "file_only", False))
-    log.addHandler(sh)
+    log = _stage_log(st.name, logf)
     log.info("stage %s key %s profile %s", st.name, job.key, job.profile)
     ctx = Context(
         name=st.name,

@@ -226,79 +226,22 @@ def cmd_verify(args: argparse.Namespace) -> int:
     return 0 if ok else 1
 
 
-def _load_other(arg: str, root: Path) -> tuple[dict[str, Any] | None, dict[str, Any] | None, str]:
-    """(lock, flat params of params.toml or None, label) of a lock file or a git revision."""
-    import subprocess
-
-    from .lockfile import read_lock
-
-    p = Path(arg)
-    if p.is_file():
-        return read_lock(p), None, str(p)
-
-    def git_show(path: str) -> str | None:
-        r = subprocess.run(["git", "-C", str(root), "show", f"{arg}:{path}"],
-                           capture_output=True, text=True)
-        return r.stdout if r.returncode == 0 else None
-
-    check = subprocess.run(["git", "-C", str(root), "rev-parse", "--verify", "--quiet",
-                            f"{arg}^{{commit}}"], capture_output=True, text=True)
-    if check.returncode != 0:
-        raise MFMError(f"mfm diff {arg}: neither a lock file nor a git revision")
-    lock = None
-    for cand in ("artifacts/mfm.lock", "mfm.lock", "reports/mfm.lock"):
-        text = git_show(cand)
-        if text:
-            lock = json.loads(text)
-            break
-    params_text = git_show("params.toml")
-    return lock, ({"__toml__": params_text} if params_text else None), arg
-
-
 def cmd_diff(args: argparse.Namespace) -> int:
-    import tempfile
-
+    from .diff import differences, load_other, render
     from .lockfile import read_lock
-    from .params import load_params
     from .workspace import Layout, find_root
 
     layout = Layout.at(find_root(args.workspace))
     mine = read_lock(layout.lock)
-    other, other_params, label = _load_other(args.other, layout.root)
+    other, other_params, label = load_other(args.other, layout.root)
     profile = mine.get("profile")
-    rows: list[tuple[str, str, Any, Any]] = []
-    if other is not None:
-        for name in sorted(set(mine["stages"]) | set(other.get("stages", {}))):
-            a = other.get("stages", {}).get(name, {})
-            b = mine["stages"].get(name, {})
-            for k in sorted(set(a.get("params", {})) | set(b.get("params", {}))):
-                va, vb = a.get("params", {}).get(k), b.get("params", {}).get(k)
-                if va != vb:
-                    rows.append(("param", f"{name}: {k}", va, vb))
-            for k in sorted(set(a.get("metrics", {})) | set(b.get("metrics", {}))):
-                va, vb = a.get("metrics", {}).get(k), b.get("metrics", {}).get(k)
-                if va != vb:
-                    rows.append(("metric", f"{name}: {k}", va, vb))
-    elif other_params is not None:
-        with tempfile.NamedTemporaryFile("w", suffix=".toml") as f:
-            f.write(other_params["__toml__"])
-            f.flush()
-            theirs = load_params(Path(f.name), profile).values
-        ours = load_params(layout.root / "params.toml", profile).values
-        for k in sorted(set(theirs) | set(ours)):
-            if theirs.get(k) != ours.get(k):
-                rows.append(("param", k, theirs.get(k), ours.get(k)))
+    rows = differences(mine, other, other_params, layout.root, profile)
+    if other is None and other_params is not None:
         print(f"{label} has no committed lock: comparing params.toml only (profile {profile})")
     if not rows:
         print(f"no params or metrics differ from {label}")
         return 0
-    w = max(len(r[1]) for r in rows)
-    print(f"{'kind':<6}  {'key':<{w}}  {label:>14}  {'workspace':>14}  change")
-    for kind, key, va, vb in rows:
-        change = ""
-        if isinstance(va, int | float) and isinstance(vb, int | float) and not isinstance(va, bool):
-            change = f"{vb - va:+.6g}"
-        print(f"{kind:<6}  {key:<{w}}  {json.dumps(va):>14}  {json.dumps(vb):>14}  {change}")
+    print(render(rows, label))
     return 0
 
 

@@ -116,7 +116,7 @@ def _worker_init(threads: int, parent_pid: int | None = None, isa: str = "portab
 
 
 class Context:
-    """The run-time view of one stage (see DESIGN.md, "The stage contract")."""
+    """The run-time view of one stage (see docs/design.md, "The stage contract")."""
 
     def __init__(
         self,

@@ -8,7 +8,8 @@ A stage is a plain function of a :class:`~pipeline.context.Context` plus a decla
 
 ``foreach`` expands one declaration into variants ``tactile.images@ch3`` (like DVC's
 ``foreach``); ``{item}`` in inputs, params, deps and outputs is replaced by the variant's item.
-``foreach`` may also be the name of a params key holding a list.
+``foreach`` may also be the name of a params key holding a list. A params entry ``KEY@ITEM``
+(``"dlo.cleat@cleat"``) is declared by that variant only.
 """
 
 from __future__ import annotations
@@ -20,9 +21,6 @@ from pathlib import Path
 from typing import Any
 
 from .errors import MFMError
-
-# Plain classes, not dataclasses: `mfm status` must start fast, and importing dataclasses (with
-# inspect) and generating the classes costs more than the whole up-to-date check.
 
 
 class StageDecl:
@@ -181,6 +179,13 @@ def _subst(text: str, item: str | None) -> str:
     return text.replace("{item}", item) if item is not None else text
 
 
+def _for_item(param: str, item: str | None) -> bool:
+    """A params entry ``KEY@ITEM`` belongs to that variant only (the others do not read it,
+    so changing it reruns only that one); a plain ``KEY`` to every variant."""
+    _key, at, only = param.partition("@")
+    return not at or only == item
+
+
 def expand(decls: dict[str, StageDecl], values: dict[str, Any]) -> dict[str, Stage]:
     """Expand ``foreach`` declarations into concrete stages named ``name@item``."""
     stages: dict[str, Stage] = {}
@@ -206,7 +211,8 @@ def expand(decls: dict[str, StageDecl], values: dict[str, Any]) -> dict[str, Sta
                 decl=decl,
                 item=item,
                 inputs=[_subst(i, item) for i in decl.inputs],
-                params=[_subst(p, item) for p in decl.params],
+                params=[_subst(p, item).partition("@")[0] for p in decl.params
+                        if _for_item(p, item)],
                 outputs=[_subst(o, item) for o in decl.outputs],
                 deps=[_subst(d, item) for d in decl.deps],
             )

@@ -565,7 +565,7 @@ class WartyPresses:
 
 
 def ar1_noise(rng, shape: tuple, std: float = 5.0, rho: float = 0.5) -> np.ndarray:
-    """Rest noise as a real BioTac's (docs/biotac.md section 3: about 5 counts, lag-1
+    """Rest noise as a real BioTac's (docs/sources.md, BioTac 3: about 5 counts, lag-1
     autocorrelation about 0.5)."""
     e = rng.normal(scale=std * np.sqrt(1 - rho ** 2), size=shape)
     out = np.empty(shape)

@@ -1,4 +1,4 @@
-"""The BioTac model alone, against the sensor facts of ../shared/facts/biotac.md and symmetry."""
+"""The BioTac model alone, against the sensor facts of docs/sources.md, BioTac and symmetry."""
 
 import math
 
@@ -75,8 +75,9 @@ def test_pressing_harder_raises_electrodes_under_the_contact_and_saturates(angle
 
 @pytest.mark.parametrize("angle", ANGLES)
 def test_magnitudes_match_real_sensor_facts(angle):
-    """biotac.md 3: under 2-5 N the largest change has a median of about 800-1,300 counts and
-    the mean absolute change is about 250-350; under 5-10.5 N the largest is 900-1,500."""
+    """docs/sources.md, BioTac 3: under 2-5 N the largest change has a median of about
+    800-1,300 counts and the mean absolute change is about 250-350; under 5-10.5 N the largest
+    is 900-1,500."""
     low = [change(angle, f) for f in np.linspace(2, 5, 13)]
     assert 800 <= np.median([c.max() for c in low]) <= 1300
     assert 230 <= np.median([np.abs(c).mean() for c in low]) <= 370
@@ -93,8 +94,9 @@ def rest_frames(seed, n=6000):
 
 @pytest.mark.parametrize("seed", [1, 2, 3])
 def test_rest_noise_matches_real_sensors(seed):
-    """biotac.md 3, a resting electrode at 100 Hz: std 5.0-5.9 counts, lag-1 autocorrelation
-    0.46-0.56, sample-to-sample difference std 5.2-5.7 (the model lands inside these ranges)."""
+    """docs/sources.md, BioTac 3, a resting electrode at 100 Hz: std 5.0-5.9 counts, lag-1
+    autocorrelation 0.46-0.56, sample-to-sample difference std 5.2-5.7 (the model lands inside
+    these ranges)."""
     _, e = rest_frames(seed)
     e = e - e.mean(axis=0)
     std = e.std(axis=0)
@@ -148,9 +150,9 @@ CONTACTS = [(ANGLES[0], (0.0, 0.0)), (ANGLES[1], (0.0, 0.0)), (0.0, (0.0, -5.0))
 @pytest.mark.parametrize("angle,offset", CONTACTS)
 @pytest.mark.parametrize("seed", [11, 12, 13])
 def test_press_sensitivity_matches_real_fingers(seed, angle, offset):
-    """biotac.md 3 (tolerance x1.5): the steepest electrode falls by 180-370 counts per N over
-    2-5 N, the sum of |slope| over the 19 electrodes is 1,100-2,000 counts per N, and no
-    electrode rises with force by more than 50 counts per N."""
+    """docs/sources.md, BioTac 3 (tolerance x1.5): the steepest electrode falls by 180-370
+    counts per N over 2-5 N, the sum of |slope| over the 19 electrodes is 1,100-2,000 counts
+    per N, and no electrode rises with force by more than 50 counts per N."""
     slope = press_slopes(seed, angle, offset)
     assert -370 * 1.5 <= slope.min() <= -180 / 1.5
     assert 1100 / 1.5 <= np.abs(slope).sum() <= 2000 * 1.5

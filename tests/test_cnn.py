@@ -136,12 +136,13 @@ def test_same_seed_gives_identical_weights():
     assert blobs[0] == blobs[1]
 
 
-# -- the frozen mean of MVE phase 2, precision and device (issue 17) ---------------------------
+# -- the frozen mean of MVE phase 2, precision and device ----------------------------------------
 
 
 def _mve_reference(mean_net, var_net, x, y, cfg, variance_epochs, joint_epochs, generator, *,
                    joint_lr_factor, joint_beta):
-    """MVE phases 2 and 3 as first written: the frozen mean network rerun on every batch."""
+    """MVE phases 2 and 3 the plain way: the frozen mean network rerun on every batch (the
+    reference for the cached-outputs version)."""
     from stages.tactile.cnn import iterate_batches, mve_loss
 
     with torch.no_grad():

@@ -482,3 +482,55 @@ def test_force_lowpass_is_the_discrete_first_order_filter():
     fvt.step(12.5, np.array([0.04, 0.0, 0.0]), f_star)
     fvt.step(12.5, np.array([0.04, 0.0, 0.0]), step)
     assert fvt.internals["u_f"] == pytest.approx(0.5 * (12.5 - (12.5 + 2.0 * a)))
+
+
+# -- 4.4.3 on logged runs, without logs (stages/dlo/stability.py) --------------------------------
+
+
+def test_compensators_from_a_runs_metadata():
+    from stages.dlo.stability import compensators
+
+    meta = {"k_u": "2.0", "t_u": "0.5", "zn_kp": "1.6", "zn_kd": "0.1", "kp": "0.4", "kd": "0.02"}
+    gains, comps = compensators(meta)
+    assert gains["PID"] == pytest.approx({"kp": 1.2, "ki": 4.8, "kd": 0.075})   # ZN by hand
+    assert gains["PD"] == {"kp": 1.6, "kd": 0.1}
+    assert gains["as_run"]["derivative_tau_s"] == 0.0
+    num, den = comps["PD"]                       # kp + kd s
+    np.testing.assert_allclose(np.polyval(num, 2.0) / np.polyval(den, 2.0), 1.6 + 0.1 * 2.0)
+
+
+def test_fvt_linearisation_is_checked_against_the_ft_gains():
+    from stages.dlo.stability import fvt_linearisation_mismatch
+
+    assert fvt_linearisation_mismatch({"speed_m_s": "0.5", "kp": "0.8", "kd": "0.04"},
+                                      {"kp": 0.4, "kd": 0.02}) is None
+    why = fvt_linearisation_mismatch({"speed_m_s": "0.5", "kp": "1.0", "kd": "0.04"},
+                                     {"kp": 0.4, "kd": 0.02})
+    assert "x* k_P = 0.5" in why and "not the FT run's (0.4" in why
+
+
+def test_joint_verdicts_against_scipy_on_two_configurations():
+    """The worst configuration's k_max min Re G equals scipy.signal.freqs of the hand-written
+    G_i = (a b K_m C_v C_f + a^2) / ((J s + B) + K_m C_v) / s."""
+    from scipy import signal
+
+    from stages.dlo.stability import joint_verdicts, pd, pi
+
+    km, jj, bb, cv = 2.0, 0.5, 0.1, pi(3.0, 1.0)
+    cf = pd(0.02, 0.001)
+    a, b = np.array([0.3, 0.5]), np.array([2.0, 1.0])
+    w = np.logspace(-2, 3, 3000)
+    k_max = 400.0
+    row, curves = joint_verdicts((km, jj, bb, cv), {"PD": cf}, a, b, np.array([True, True]),
+                                 k_max, w)
+    worst = np.inf
+    for ai, bi in zip(a, b, strict=True):
+        s = 1j * w
+        c_v = 3.0 + 1.0 / s
+        c_f = 0.02 + 0.001 * s
+        g = (ai * bi * km * c_v * c_f + ai ** 2) / ((jj * s + bb) + km * c_v) / s
+        worst = min(worst, g.real.min())
+    assert row["PD"]["worst_kmax_re"] == pytest.approx(worst * k_max, rel=1e-6)
+    assert row["PD"]["stable"] == (worst > -1 / k_max)
+    _w, h = signal.freqs(*pd(1.0, 0.0), worN=w[:3])
+    assert curves["PD/re"].shape == w.shape and np.isfinite(h).all()

@@ -8,6 +8,7 @@ import signal
 import time
 
 import pytest
+from conftest import TOY, Workspace
 
 from pipeline.runner import Engine
 from pipeline.workspace import Layout
@@ -565,3 +566,27 @@ def test_a_stage_is_told_its_inputs_keys_and_hashes_and_verify_replays_them(ws):
     ws.mfm("run", "--set", "side.word=bye")
     got = json.loads(ws.out("prov", "upstream.json").read_text())
     assert got["side"]["key"] == ws.lock()["stages"]["side"]["key"] != lock["side"]["key"]
+
+
+def test_a_param_declared_for_one_variant_reruns_only_that_one(tmp_path):
+    """``params=["KEY@ITEM"]``: only that variant declares KEY (the cleat's table is not the
+    post recording's): changing it reruns that variant alone."""
+    ws = Workspace(tmp_path / "ws")
+    ws.write("toy/common.py", TOY["toy/common.py"])
+    ws.write("toy/var.py", """
+        from pipeline import stage
+        from toy.common import bump
+
+        @stage("var", foreach=["p", "q"], params=["shared.n", "only.x@q"], outputs=["v.txt"])
+        def var(ctx):
+            bump(ctx)
+            (ctx.out / "v.txt").write_text(str(sorted(ctx.params)))
+    """)
+    ws.write("toy/registry.py", "import toy.var  # noqa\n")
+    ws.params("[shared]\nn = 1\n[only]\nx = 1\n")
+    ws.mfm("run")
+    assert "only.x" not in ws.out("var@p", "v.txt").read_text()
+    assert "only.x" in ws.out("var@q", "v.txt").read_text()
+    ws.params("[shared]\nn = 1\n[only]\nx = 2\n")
+    ws.mfm("run")
+    assert ws.counts("var@p", "var@q") == {"var@p": 1, "var@q": 2}

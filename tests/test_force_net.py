@@ -8,7 +8,7 @@ from conftest import CHECKPOINT as REF
 
 needs_ckpt = pytest.mark.usefixtures("checkpoint")  # skips on a bare clone, fails in CI
 
-SHAPES = {  # ../shared/facts/icra19-force-net.md
+SHAPES = {  # docs/sources.md, the ICRA 2019 force network
     "Conv/weights": (2, 2, 2, 1, 64), "Conv_1/weights": (2, 2, 2, 1, 64),
     "Conv_2/weights": (2, 2, 2, 128, 64), "Conv_3/weights": (2, 2, 2, 64, 64),
     "Conv_4/weights": (2, 2, 64, 128), "fully_connected/weights": (128, 64),

@@ -172,7 +172,7 @@ def test_sign_conventions_too_close_keep_the_stated_one():
 
 
 def test_another_fingers_no_contact_file_is_named(warty, tmp_path):
-    rng = np.random.default_rng(9)       # another sensor: its own baselines (biotac.md 3)
+    rng = np.random.default_rng(9)       # another sensor's baselines (docs/sources.md, BioTac 3)
     other = rng.uniform(2200, 3200, 19).round() + fx.ar1_noise(rng, warty.no_contact.shape)
     src = fx.write_warty(warty, tmp_path / "src", no_contact=np.rint(other), dropout_rows=None)
     res, out = run_ingest(tmp_path, src, mapping())

@@ -140,7 +140,8 @@ def _choice(path: Path, key: str, value, allowed) -> None:
 
 
 def load_mapping(path: str | Path) -> Mapping:
-    """Read and check a mapping file."""
+    """Read and check a mapping file: every key known, every choice one of its values, the
+    experiment's and the source kind's requirements, a proper rotation."""
     path = Path(path)
     try:
         text = path.read_text()
@@ -170,6 +171,14 @@ def load_mapping(path: str | Path) -> Mapping:
               Mapping, "top level", path)
     if isinstance(m.saturation, list):
         m.saturation = tuple(m.saturation)
+    for check in (_check_choices, _check_names, _check_experiment, _check_rotation,
+                  _check_source_kind, _check_events):
+        check(m)
+    return m
+
+
+def _check_choices(m: Mapping) -> None:
+    path, wrench, time, trials = m.path, m.wrench, m.time, m.trials
     _choice(path, "kind", m.kind, KINDS)
     _choice(path, "experiment", m.experiment, EXPERIMENTS)
     _choice(path, "trials.from", trials.source, TRIALS_FROM)
@@ -194,12 +203,22 @@ def load_mapping(path: str | Path) -> Mapping:
     if not m.source:
         raise IngestError(path, "missing key 'source' (the lab or dataset the recording is "
                                 "from; it goes into the output's metadata)")
+
+
+def _check_names(m: Mapping) -> None:
+    path, biotacs = m.path, m.biotacs
     names = [b.name for b in biotacs]
     if len(set(names)) != len(names):
         raise IngestError(path, f"[[biotac]] names repeat: {names}")
     for b in biotacs:
         if not b.name.replace("_", "").isalnum():
             raise IngestError(path, f"[[biotac]] name {b.name!r}: expected letters, digits, _")
+
+
+def _check_experiment(m: Mapping) -> None:
+    """A perturbation recording: a protocol, two sensors, trial events, a contact angle; a
+    press recording: segmented from its signal."""
+    path, trials, biotacs = m.path, m.trials, m.biotacs
     if m.experiment == "perturbation":
         if m.protocol not in ("ch2", "ch3"):
             raise IngestError(path, f"protocol = {m.protocol!r}: a perturbation recording needs "
@@ -219,6 +238,10 @@ def load_mapping(path: str | Path) -> Mapping:
                                 "(trials.from = \"force\" or \"pdc\")")
     if m.first_session < 1:
         raise IngestError(path, f"first_session = {m.first_session}: sessions count from 1")
+
+
+def _check_rotation(m: Mapping) -> None:
+    path, wrench = m.path, m.wrench
     rot = wrench.rotation
     try:
         ok = len(rot) == 3 and all(len(r) == 3 for r in rot)
@@ -233,6 +256,11 @@ def load_mapping(path: str | Path) -> Mapping:
         raise IngestError(path, "wrench.rotation: expected a proper rotation (orthonormal rows, "
                                 "determinant +1); a sign flip of the whole force is "
                                 "wrench.sign = \"reaction\"")
+
+
+def _check_source_kind(m: Mapping) -> None:
+    """A bag names topics; tables name files and exactly one clock (a column or a rate)."""
+    path, wrench, time, trials, biotacs = m.path, m.wrench, m.time, m.trials, m.biotacs
     if m.kind == "bag":
         for b in biotacs:
             if not b.topic:
@@ -255,6 +283,10 @@ def load_mapping(path: str | Path) -> Mapping:
             raise IngestError(path, f"time.rate_hz = {time.rate_hz}: expected > 0")
         if trials.source == "events" and not trials.file:
             raise IngestError(path, "[trials]: missing key 'file' (the trial event table)")
+
+
+def _check_events(m: Mapping) -> None:
+    path, trials = m.path, m.trials
     for k in trials.names:
         if k not in OUR_EVENTS:
             raise IngestError(path, f"trials.names.{k}: expected one of {', '.join(OUR_EVENTS)}")
@@ -262,4 +294,3 @@ def load_mapping(path: str | Path) -> Mapping:
         if k not in (*EVENT_FIELDS, "event", "trial_id", "time"):
             raise IngestError(path, f"trials: unknown event attribute {k!r} (expected "
                                     f"{', '.join(('event', 'trial_id', 'time', *EVENT_FIELDS))})")
-    return m

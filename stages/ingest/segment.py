@@ -5,7 +5,7 @@ it falls back under ``release`` (hysteresis, so noise at the threshold does not 
 into many); contacts shorter than ``min_contact_s`` are dropped and ones separated by less than
 ``min_gap_s`` merged. Each contact gets the no-contact window of ``tare_s`` that ends
 ``guard_s`` before it, when that window lies wholly after the previous contact (BioTac
-baselines drift, so each contact is tared from the window next to it; ../shared/facts/biotac.md).
+baselines drift, so each contact is tared from the window next to it; docs/sources.md, BioTac).
 """
 
 from __future__ import annotations

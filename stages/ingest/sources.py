@@ -175,15 +175,14 @@ class _Fields:
 
 def read_bag(src: Path, m: Mapping) -> Recording:
     """Read the mapped topics of one bag, message by message."""
-    from rosbags.highlevel import AnyReader, AnyReaderError
-    from rosbags.typesys import Stores, get_typestore
-
     open_paths, files = bag_paths(src)
-    extras = _typestore_extras(m)
-    default = get_typestore(Stores.ROS2_HUMBLE)
-    if extras:
-        default.register(extras)
-    w = m.wrench
+    fields = _wanted_fields(src, m)
+    events, joints = _stream_bag(src, m, open_paths, fields)
+    return _bag_recording(src, m, fields, events, joints, files)
+
+
+def _wanted_fields(src: Path, m: Mapping) -> dict[str, _Fields]:
+    """Per topic, the fields the mapping names (each BioTac's signals, the wrench's axes)."""
     fields: dict[str, _Fields] = {}
 
     def on(topic: str) -> _Fields:
@@ -197,37 +196,62 @@ def read_bag(src: Path, m: Mapping) -> Recording:
                 f.want(f"{b.name}.{name}", getattr(b, name), None)
         if b.pac:
             f.want(f"{b.name}.pac", b.pac, 22)
+    w = m.wrench
     fw = on(w.topic)
     for a in "xyz":
         fw.want(f"force.{a}", f"{w.force}.{a}", None)
         if w.torque:
             fw.want(f"torque.{a}", f"{w.torque}.{a}", None)
-    events_topic = m.trials.topic if m.trials.source == "events" else None
-    wanted = set(fields) | ({events_topic} if events_topic else set()) | (
-        {m.joint_topic} if m.joint_topic else set())
-    events: list[dict] = []
-    joints: list[tuple] = []
+    return fields
+
+
+def _open_bag(src: Path, m: Mapping, open_paths: list[Path]):
+    from rosbags.highlevel import AnyReader, AnyReaderError
+    from rosbags.typesys import Stores, get_typestore
+
+    extras = _typestore_extras(m)
+    default = get_typestore(Stores.ROS2_HUMBLE)
+    if extras:
+        default.register(extras)
     try:
         reader = AnyReader(open_paths, default_typestore=default)
         reader.open()
     except AnyReaderError as e:
         raise IngestError(src, f"cannot open the bag ({e})") from None
+    if extras:
+        try:
+            reader.typestore.register(extras)
+        except Exception as e:
+            reader.close()
+            raise IngestError(m.path, f"[types]: {e}") from None
+    return reader
+
+
+def _check_bag_topics(src: Path, reader, wanted: set[str]) -> None:
+    topics = reader.topics
+    for t in sorted(wanted):
+        if t not in topics:
+            raise IngestError(src, f"topic {t}: missing (the bag has "
+                                   f"{', '.join(sorted(topics)) or 'no topics'})")
+        typ = topics[t].msgtype
+        if typ not in reader.typestore.fielddefs:
+            raise IngestError(src, f"topic {t}: message type {typ} has no definition in the "
+                                   f"bag or the mapping (add it under [types] as \"{typ}\" = "
+                                   f"\"path/to/{typ.split('/')[-1]}.msg\")")
+
+
+def _stream_bag(src: Path, m: Mapping, open_paths: list[Path], fields: dict[str, _Fields]
+                ) -> tuple[list[dict], list[tuple]]:
+    """One pass over the bag's wanted messages: the fields taken out of each, the trial events
+    and joint states turned into plain records."""
+    events_topic = m.trials.topic if m.trials.source == "events" else None
+    wanted = set(fields) | ({events_topic} if events_topic else set()) | (
+        {m.joint_topic} if m.joint_topic else set())
+    events: list[dict] = []
+    joints: list[tuple] = []
+    reader = _open_bag(src, m, open_paths)
     try:
-        if extras:
-            try:
-                reader.typestore.register(extras)
-            except Exception as e:
-                raise IngestError(m.path, f"[types]: {e}") from None
-        topics = reader.topics
-        for t in sorted(wanted):
-            if t not in topics:
-                raise IngestError(src, f"topic {t}: missing (the bag has "
-                                       f"{', '.join(sorted(topics)) or 'no topics'})")
-            typ = topics[t].msgtype
-            if typ not in reader.typestore.fielddefs:
-                raise IngestError(src, f"topic {t}: message type {typ} has no definition in "
-                                       f"the bag or the mapping (add it under [types] as "
-                                       f"\"{typ}\" = \"path/to/{typ.split('/')[-1]}.msg\")")
+        _check_bag_topics(src, reader, wanted)
         conns = [c for c in reader.connections if c.topic in wanted]
         ev_stamps = _Fields(src, events_topic or "", m.time.stamp)
         js_stamps = _Fields(src, m.joint_topic or "", m.time.stamp)
@@ -245,15 +269,24 @@ def read_bag(src: Path, m: Mapping) -> Recording:
                                      lambda k, x=msg: _get(x, k), ev_stamps.t[-1]))
             if c.topic == m.joint_topic:
                 js_stamps.add(t_log, msg)
-                try:
-                    joints.append((js_stamps.t[-1], [str(n) for n in msg.name],
-                                   *(np.asarray(getattr(msg, k), float)
-                                     for k in ("position", "velocity", "effort"))))
-                except AttributeError as e:
-                    raise IngestError(src, f"topic {m.joint_topic}: not a "
-                                           f"sensor_msgs/JointState ({e})") from None
+                joints.append(_joint_state(src, m, js_stamps.t[-1], msg))
     finally:
         reader.close()
+    return events, joints
+
+
+def _joint_state(src: Path, m: Mapping, t_ns: int, msg) -> tuple:
+    try:
+        return (t_ns, [str(n) for n in msg.name],
+                *(np.asarray(getattr(msg, k), float) for k in ("position", "velocity",
+                                                              "effort")))
+    except AttributeError as e:
+        raise IngestError(src, f"topic {m.joint_topic}: not a sensor_msgs/JointState ({e})"
+                          ) from None
+
+
+def _bag_recording(src: Path, m: Mapping, fields: dict[str, _Fields], events: list[dict],
+                   joints: list[tuple], files: list[Path]) -> Recording:
     biotacs = {}
     for b in m.biotacs:
         f = fields[b.topic]
@@ -265,6 +298,8 @@ def read_bag(src: Path, m: Mapping) -> Recording:
             if f"{b.name}.{name}" in f.values:
                 setattr(s, name, f.array(f"{b.name}.{name}"))
         biotacs[b.name] = s
+    w = m.wrench
+    fw = fields[w.topic]
     if not fw.t:
         raise IngestError(src, f"topic {w.topic}: no messages")
     scale = FORCE_UNITS[w.unit]
@@ -329,7 +364,9 @@ class Table:
 BLOCK_ROWS = 16384
 
 
-def read_table(path: Path, m: Mapping, cache: dict) -> Table:
+# kept whole: the per-line hot loop of the table reader; helpers per line cost a call per
+# row on tables of millions of rows (benchmarks/bench_ingest.py)
+def read_table(path: Path, m: Mapping, cache: dict) -> Table:  # noqa: C901, PLR0915
     """A numeric table with a header row of names (or numbered columns), read line by line
     into blocks of rows: the memory held is the parsed numbers (8 bytes a cell, never the text,
     never a second copy), and the first bad row stops the read there."""

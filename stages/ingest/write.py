@@ -59,7 +59,7 @@ def check_counts(s: Stream, name: str, v: np.ndarray, m: Mapping, table: bool) -
         labels = [f"{name} {c}" for c in s.columns[name]]
     elif vv.shape[1] == 1:
         labels = [name]
-    else:                                                   # electrodes 1-19 (biotac.md)
+    else:                                   # electrodes 1-19 (docs/sources.md, BioTac)
         labels = [f"electrode {k + 1}" for k in range(vv.shape[1])]
     outside = np.isfinite(vv) & ((vv < 0) | (vv > 4095))
     for what, bad in (("NaN or missing", ~np.isfinite(vv)),
@@ -76,10 +76,10 @@ def check_counts(s: Stream, name: str, v: np.ndarray, m: Mapping, table: bool) -
 
 #: A row of a BioTac stream where at least this many of the 19 electrodes read exactly 0 is a
 #: dropout (a serial link that lost frames writes zeros; a BioTac in use reads about 260-3,470
-#: counts, docs/biotac.md section 3).
+#: counts, docs/sources.md, BioTac 3).
 DROPOUT_ZEROS = 10
 #: A contact's finger changes its electrodes by more than this in all (sum of |change| over
-#: the 19; rest noise is about 5 counts an electrode, docs/biotac.md section 3).
+#: the 19; rest noise is about 5 counts an electrode, docs/sources.md, BioTac 3).
 MIN_CHANGE_COUNTS = 200.0
 
 

@@ -100,140 +100,162 @@ def _map(buf: memoryview, off: int) -> tuple[dict[str, str], int]:
 
 def scan_mcap(path: str | Path, topics: set[str] | None = None) -> McapScan:
     """Read every message of ``topics`` (all when None) with CRC checks, tolerating a cut."""
-    import zstandard
+    return _Scanner(Path(path), topics).scan()
 
-    path = Path(path)
-    data = memoryview(path.read_bytes())
-    if bytes(data[:8]) != MAGIC:
-        raise LogError(path, "not an MCAP file (bad magic bytes)")
-    schemas_by_id: dict[int, tuple[str, str]] = {}
-    channels: dict[int, tuple[str, int]] = {}
-    per_topic: dict[str, tuple[list[int], list[bytes]]] = {}
-    metadata: dict[str, dict[str, str]] = {}
-    damaged: list[tuple[int, int, str]] = []
-    truncated_at: int | None = None
-    last_time: int | None = None
-    dctx = zstandard.ZstdDecompressor()
-    off, end = 8, len(data)
-    unpack = struct.unpack_from
 
-    msg_head = struct.Struct("<BQHIQ").unpack_from  # opcode, length, channel, sequence, time
-    per_cid: dict[int, tuple[list[int], list[bytes]] | None] = {}
+_MSG_HEAD = struct.Struct("<BQHIQ").unpack_from  # opcode, length, channel, sequence, time
 
-    def messages(buf: memoryview, start: int, stop: int) -> None:
+
+class _Scanner:
+    """One pass over an MCAP file's records: schemas, channels, metadata, the chunks (each
+    CRC-checked and decompressed) and the messages of the wanted topics, filed by channel."""
+
+    def __init__(self, path: Path, topics: set[str] | None):
+        self.path, self.topics = path, topics
+        self.schemas_by_id: dict[int, tuple[str, str]] = {}
+        self.channels: dict[int, tuple[str, int]] = {}
+        self.per_topic: dict[str, tuple[list[int], list[bytes]]] = {}
+        self.per_cid: dict[int, tuple[list[int], list[bytes]] | None] = {}
+        self.metadata: dict[str, dict[str, str]] = {}
+        self.damaged: list[tuple[int, int, str]] = []
+        self.last_time: int | None = None
+        self.dctx = None
+
+    def scan(self) -> McapScan:
+        import zstandard
+
+        self.dctx = zstandard.ZstdDecompressor()
+        data = memoryview(self.path.read_bytes())
+        if bytes(data[:8]) != MAGIC:
+            raise LogError(self.path, "not an MCAP file (bad magic bytes)")
+        footer, cut_at = self._records(data)
+        if not footer:  # cut inside a record, or cleanly between two: either way incomplete
+            truncated_at = self.last_time if self.last_time is not None else 0
+            truncated_offset: int | None = cut_at if cut_at is not None else len(data)
+        else:
+            truncated_at, truncated_offset = None, None
+        return self._result(truncated_at, truncated_offset)
+
+    def _records(self, data: memoryview) -> tuple[bool, int | None]:
+        """Walk the top-level records; (a footer was found, where the file is cut)."""
+        off, end = 8, len(data)
+        while off < end:
+            if off + 9 > end:
+                return False, off
+            op, ln = struct.unpack_from("<BQ", data, off)
+            body = off + 9
+            if body + ln > end:
+                return False, off
+            try:
+                if self._top_record(op, data, body, ln):
+                    return True, None
+            except (struct.error, UnicodeDecodeError, IndexError, ValueError,
+                    OverflowError) as e:
+                raise LogError(self.path, f"malformed MCAP record (opcode 0x{op:02x}) at byte "
+                                          f"{off}: {e} (expected a valid MCAP file)") from None
+            off = body + ln  # past DataEnd come the summary's schemas and channels: read them
+        return False, None
+
+    def _top_record(self, op: int, data: memoryview, body: int, ln: int) -> bool:
+        """One top-level record; True at the footer."""
+        if op == OP_CHUNK:
+            self._chunk(data, body)
+        elif op == OP_MESSAGE:  # an unchunked file
+            self._messages(data, body - 9, body + ln)
+        elif op in (OP_SCHEMA, OP_CHANNEL):
+            self._record(op, data, body)
+        elif op == OP_METADATA:
+            name, o = _string(data, body)
+            meta, _o = _map(data, o)
+            self.metadata[name] = meta
+        elif op == OP_FOOTER:
+            return True
+        return False
+
+    def _chunk(self, data: memoryview, body: int) -> None:
+        import zstandard
+
+        t0, t1, usize, ucrc = struct.unpack_from("<QQQI", data, body)
+        comp, o = _string(data, body + 28)
+        (clen,) = struct.unpack_from("<Q", data, o)
+        raw = data[o + 8: o + 8 + clen]
+        try:
+            if comp == "zstd":
+                chunk = self.dctx.decompress(raw, max_output_size=usize)
+            elif comp == "":
+                chunk = bytes(raw)
+            else:
+                raise LogError(self.path, f"chunk compression {comp!r} is not supported "
+                                          f"(expected zstd or none)", time_ns=t0)
+            if ucrc and zlib.crc32(chunk) != ucrc:
+                raise ValueError("CRC mismatch")
+        except (zstandard.ZstdError, ValueError) as e:
+            self.damaged.append((t0, t1, f"corrupt chunk ({e})"))
+        else:
+            self._messages(memoryview(chunk), 0, len(chunk))
+
+    def _messages(self, buf: memoryview, start: int, stop: int) -> None:
         """The hot loop: one unpack per record, messages filed by channel id."""
-        nonlocal last_time
+        per_cid, msg_head = self.per_cid, _MSG_HEAD
         o = start
-        last = last_time
+        last = self.last_time
         while o + 23 <= stop:
             op, ln, cid, _seq, log_time = msg_head(buf, o)
             body = o + 9
             if op == OP_MESSAGE:
                 slot = per_cid.get(cid, False)
                 if slot is False:
-                    ch = channels.get(cid)
-                    if ch is None:
-                        raise LogError(path, f"message on channel {cid} that was never "
-                                             f"declared", time_ns=log_time)
-                    slot = per_topic.setdefault(ch[0], ([], [])) if (
-                        topics is None or ch[0] in topics) else None
-                    per_cid[cid] = slot
+                    slot = self._slot(cid, log_time)
                 if slot is not None:
                     slot[0].append(log_time)
                     slot[1].append(bytes(buf[body + 22: body + ln]))
                 last = log_time
             elif op == OP_SCHEMA or op == OP_CHANNEL:
-                record(op, buf, body)
+                self._record(op, buf, body)
             o = body + ln
         while o < stop:  # a short trailing record (never a message)
-            op, ln = unpack("<BQ", buf, o)
+            op, ln = struct.unpack_from("<BQ", buf, o)
             if op == OP_SCHEMA or op == OP_CHANNEL:
-                record(op, buf, o + 9)
+                self._record(op, buf, o + 9)
             o += 9 + ln
-        last_time = last
+        self.last_time = last
 
-    def record(op: int, buf: memoryview, body: int) -> None:
+    def _slot(self, cid: int, log_time: int) -> tuple[list[int], list[bytes]] | None:
+        """Where channel ``cid``'s messages go (None: a topic not wanted), decided once."""
+        ch = self.channels.get(cid)
+        if ch is None:
+            raise LogError(self.path, f"message on channel {cid} that was never declared",
+                           time_ns=log_time)
+        slot = (self.per_topic.setdefault(ch[0], ([], []))
+                if self.topics is None or ch[0] in self.topics else None)
+        self.per_cid[cid] = slot
+        return slot
+
+    def _record(self, op: int, buf: memoryview, body: int) -> None:
         if op == OP_SCHEMA:
-            (sid,) = unpack("<H", buf, body)
+            (sid,) = struct.unpack_from("<H", buf, body)
             name, o = _string(buf, body + 2)
             _enc, o = _string(buf, o)
-            (n,) = unpack("<I", buf, o)
-            schemas_by_id[sid] = (name, bytes(buf[o + 4: o + 4 + n]).decode())
+            (n,) = struct.unpack_from("<I", buf, o)
+            self.schemas_by_id[sid] = (name, bytes(buf[o + 4: o + 4 + n]).decode())
         elif op == OP_CHANNEL:
-            cid, sid = unpack("<HH", buf, body)
+            cid, sid = struct.unpack_from("<HH", buf, body)
             topic, _o = _string(buf, body + 4)
-            channels[cid] = (topic, sid)
+            self.channels[cid] = (topic, sid)
 
-    def _top_record(op: int, data: memoryview, body: int, ln: int) -> bool:
-        """One top-level record; True at the footer."""
-        if op == OP_CHUNK:
-            t0, t1, usize, ucrc = unpack("<QQQI", data, body)
-            comp, o = _string(data, body + 28)
-            (clen,) = unpack("<Q", data, o)
-            raw = data[o + 8: o + 8 + clen]
-            try:
-                if comp == "zstd":
-                    chunk = dctx.decompress(raw, max_output_size=usize)
-                elif comp == "":
-                    chunk = bytes(raw)
-                else:
-                    raise LogError(path, f"chunk compression {comp!r} is not supported "
-                                         f"(expected zstd or none)", time_ns=t0)
-                if ucrc and zlib.crc32(chunk) != ucrc:
-                    raise ValueError("CRC mismatch")
-            except (zstandard.ZstdError, ValueError) as e:
-                damaged.append((t0, t1, f"corrupt chunk ({e})"))
-            else:
-                messages(memoryview(chunk), 0, len(chunk))
-        elif op == OP_MESSAGE:  # an unchunked file
-            messages(data, body - 9, body + ln)
-        elif op in (OP_SCHEMA, OP_CHANNEL):
-            record(op, data, body)
-        elif op == OP_METADATA:
-            name, o = _string(data, body)
-            meta, _o = _map(data, o)
-            metadata[name] = meta
-        elif op == OP_FOOTER:
-            return True
-        return False
-
-    footer = False
-    cut_at: int | None = None
-    while off < end:
-        if off + 9 > end:
-            cut_at = off
-            break
-        op, ln = unpack("<BQ", data, off)
-        body = off + 9
-        if body + ln > end:
-            cut_at = off
-            break
-        try:
-            footer = _top_record(op, data, body, ln)
-        except (struct.error, UnicodeDecodeError, IndexError, ValueError, OverflowError) as e:
-            raise LogError(path, f"malformed MCAP record (opcode 0x{op:02x}) at byte {off}: {e} "
-                                 f"(expected a valid MCAP file)") from None
-        if footer:
-            break
-        off = body + ln  # past DataEnd come the summary's schemas and channels: read them too
-    if not footer:  # cut inside a record, or cleanly between two: either way incomplete
-        truncated_at = last_time if last_time is not None else 0
-        truncated_offset: int | None = cut_at if cut_at is not None else end
-    else:
-        truncated_offset = None
-
-    by_topic: dict[str, TopicData] = {}
-    schema_texts = {name: text for name, text in schemas_by_id.values()}
-    all_topics = {}
-    for topic, sid in channels.values():
-        name = schemas_by_id.get(sid, ("", ""))[0]
-        all_topics[topic] = name
-        if topics is not None and topic not in topics:
-            continue
-        times, payloads = per_topic.get(topic, ([], []))
-        by_topic[topic] = TopicData(topic, name, np.array(times, dtype=np.int64), payloads)
-    return McapScan(path, by_topic, metadata, schema_texts, truncated_at, damaged, all_topics,
-                    truncated_offset)
+    def _result(self, truncated_at: int | None, truncated_offset: int | None) -> McapScan:
+        by_topic: dict[str, TopicData] = {}
+        all_topics = {}
+        for topic, sid in self.channels.values():
+            name = self.schemas_by_id.get(sid, ("", ""))[0]
+            all_topics[topic] = name
+            if self.topics is not None and topic not in self.topics:
+                continue
+            times, payloads = self.per_topic.get(topic, ([], []))
+            by_topic[topic] = TopicData(topic, name, np.array(times, dtype=np.int64), payloads)
+        return McapScan(self.path, by_topic, self.metadata,
+                        {name: text for name, text in self.schemas_by_id.values()},
+                        truncated_at, self.damaged, all_topics, truncated_offset)
 
 
 # -- fast fixed-layout decoders ----------------------------------------------------------------

@@ -36,11 +36,17 @@ PUBLISHED = Path(__file__).with_name("dissertation.toml")
        outputs=["index.md", "index.html", "numbers.json", "figures/", "tables/"])
 def report(ctx) -> None:
     """Regenerate the dissertation's tables and figures next to the published numbers."""
+    from stages.report import figures
+
+    with figures.resolution(int(ctx.params["report.figure_dpi"])):
+        _build(ctx)
+
+
+def _build(ctx) -> None:
     import tomllib
 
-    from stages.report import figures, render
+    from stages.report import render
 
-    figures.DPI = int(ctx.params["report.figure_dpi"])
     with open(PUBLISHED, "rb") as f:
         pub = tomllib.load(f)
     out = ctx.out

@@ -17,15 +17,22 @@ from stages.report.model import (
 
 
 def chapter3(ctx, rep: Report, pub: dict, out: Path) -> None:
-    import numpy as np
-
-    from stages.report import figures
-
     ev = ctx.input("tactile.evaluate@ch3")
     m = read_json(ev / "metrics.json")
-    t31 = read_table(ev / "table_3_1.parquet")
-    t32 = read_table(ev / "table_3_2.parquet")
     body = rep.section("Chapter 3: CNN direction regression and MVE uncertainty (5-fold CV)")
+    _table_3_1(rep, body, pub, ev, m)
+    _table_3_2(rep, body, pub, ev)
+    _summary(ctx, rep, body, pub, m)
+    _counts(ctx, rep, body, pub["ch3_counts"])
+    _image_window(ctx, rep, body)
+    _robustness(rep, body, pub, ev, m)
+    _benchmark(ctx, rep, body, pub, m)
+    _figures(ctx, body, ev, out)
+
+
+def _table_3_1(rep: Report, body: list, pub: dict, ev: Path, m: dict) -> None:
+    """Table 3.1 by fold beside the published one, the linear baseline's average row."""
+    t31 = read_table(ev / "table_3_1.parquet")
     p31 = pub["table_3_1"]
     t = Table("table_3_1", p31["source"], ["fold", "5 deg", "10 deg", "15 deg",
                                             "published 5 / 10 / 15"])
@@ -52,6 +59,11 @@ def chapter3(ctx, rep: Report, pub: dict, out: Path) -> None:
                  f"{fmt(float(m['linear_median_error_deg']), 1)} deg against the CNN's "
                  f"{fmt(float(m['median_error_deg']), 1)} deg. What the CNN adds is the gap "
                  "between the two rows."))
+
+
+def _table_3_2(rep: Report, body: list, pub: dict, ev: Path) -> None:
+    """Table 3.2 by fold with the coverage, and the intervals around the primary CNN."""
+    t32 = read_table(ev / "table_3_2.parquet")
     p32 = pub["table_3_2"]
     t = Table("table_3_2", p32["source"] + "; coverage = fraction of test images inside",
               ["fold", "80%", "90%", "95%", "99%", "coverage 80/90/95/99",
@@ -86,6 +98,11 @@ def chapter3(ctx, rep: Report, pub: dict, out: Path) -> None:
                  f" deg against the published {fmt(p32['average'][1], 1)} deg; the 90% interval "
                  f"holds {fmt(float(t32['coverage90'][ia]), 2, True)} of the test images "
                  f"(a calibrated model: 90%)."))
+
+
+def _summary(ctx, rep: Report, body: list, pub: dict, m: dict) -> None:
+    """3.4's headline numbers: error rates, uncertainties, the median error, the latency."""
+    p32 = pub["table_3_2"]
     p = pub["ch3"]
     t = Table("ch3_summary", p["source"], ["quantity", "ours", "published", "difference",
                                            "reading"])
@@ -113,8 +130,10 @@ def chapter3(ctx, rep: Report, pub: dict, out: Path) -> None:
             digits=5)
     body.append(("table", t))
 
-    _counts(ctx, rep, body, pub["ch3_counts"])
-    _image_window(ctx, rep, body)
+
+
+def _robustness(rep: Report, body: list, pub: dict, ev: Path, m: dict) -> None:
+    """3.4.3's slices (speed, grip force) and the verdict on them."""
     rob = read_table(ev / "robustness.parquet")
     t = Table("robustness", "Robustness (3.4.3): the CNN's errors by perturbation speed and by "
               "grip force (3.4.3 discusses robustness to grip, object and contact angle in "
@@ -147,6 +166,11 @@ def chapter3(ctx, rep: Report, pub: dict, out: Path) -> None:
                     f"spread {fmt(v['fold_spread_deg'], 2)} deg")
         body.append(("table", t))
 
+
+
+def _benchmark(ctx, rep: Report, body: list, pub: dict, m: dict) -> None:
+    """The ICRA 2019 network (pretrained, retrained) beside our CNN on the same frames."""
+    p = pub["ch3"]
     fb = ctx.input("tactile.force_benchmark@ch3")
     fm = read_json(fb / "metrics.json")
     t = Table("benchmark", "Benchmark against the ICRA 2019 force network (3.3.5, Figure 3.5): "
@@ -176,6 +200,15 @@ def chapter3(ctx, rep: Report, pub: dict, out: Path) -> None:
                  f"3.5; Sundaralingam et al. report a {p['icra19_median_error_3d_deg']} deg "
                  "median error of the 3-D force direction on their own data."))
 
+
+
+def _figures(ctx, body: list, ev: Path, out: Path) -> None:
+    """Figures 3.2/3.3 (images), 3.4 (losses), 3.5 (by direction, error rate)."""
+    import numpy as np
+
+    from stages.report import figures
+
+    fb = ctx.input("tactile.force_benchmark@ch3")
     # figures 3.2/3.3, 3.4, 3.5
     imgs = np.load(ctx.input("tactile.images@ch3", "images.npy"), mmap_mode="r")
     idx = read_table(ctx.input("tactile.images@ch3", "index.parquet"))

@@ -25,8 +25,9 @@ def _ch4_claims(rep: Report, body: list, pc: dict, table: dict, fig) -> None:
         if name in table:
             frac = abs(table[name]["force_error_mean_n"]) / f_star[name]
             compare(rep, t, "ch4_claims", f"{name}: |mean error in |f|| / f*", frac,
-                    pc["ft_within_fraction"], "within 2 %: " + fmt(
-                        frac <= pc["ft_within_fraction"]), pct=True)
+                    pc["ft_within_fraction"],
+                    f"within {pc['ft_within_fraction'] * 100:g} %: "
+                    + fmt(frac <= pc["ft_within_fraction"]), pct=True)
     for ctl in ("FT", "FVT"):
         rows = [table[n] for n in (f"{ctl.lower()}-fishing_line", f"{ctl.lower()}-rope")
                 if n in table]
@@ -42,14 +43,15 @@ def _ch4_claims(rep: Report, body: list, pc: dict, table: dict, fig) -> None:
             "ours": [mean, std], "published": [pm, ps]}
         frac = abs(mean) / float(np.mean([r["f_star_n"] for r in rows]))
         compare(rep, t, "ch4_claims", f"{ctl}: |averaged mean error| / f*", frac,
-                pc["mean_error_below_fraction"], "under 1 %: " + fmt(
+                pc["mean_error_below_fraction"],
+                f"under {pc['mean_error_below_fraction'] * 100:g} %: " + fmt(
                     frac < pc["mean_error_below_fraction"]), pct=True)
     rises = {n: r["rise_time_95_s"] for n, r in table.items()}
     slow = [f"{n} {fmt(x)} s" if math.isfinite(x) else f"{n} not reached"
             for n, x in rises.items() if not (math.isfinite(x) and x < pc["rise_time_below_s"])]
     longest = max((x for x in rises.values() if math.isfinite(x)), default=math.nan)
     compare(rep, t, "ch4_claims", "longest 95 % rise time (s)", longest,
-            pc["rise_time_below_s"], "all under 0.7 s: " + (
+            pc["rise_time_below_s"], f"all under {pc['rise_time_below_s']:g} s: " + (
                 "yes" if not slow else "no (" + ", ".join(slow) + ")"))
     name = "fvt-fishing_line"
     if f"{name}/angle_force_command_deg" in fig:
@@ -83,18 +85,31 @@ def _ch4_claims(rep: Report, body: list, pc: dict, table: dict, fig) -> None:
 def chapter4(ctx, rep: Report, pub: dict, out: Path) -> None:
     import numpy as np
 
-    from stages.report import figures
-
     src = ctx.input("dlo.analysis")
     table = read_json(src / "table41.json")
     cleat = read_json(src / "cleat.json")
     quarantined = {q["run"]: q["reason"] for q in read_json(src / "quarantined.json")}
     stab = read_json(ctx.input("dlo.stability", "stability.json"))
-    ps = pub["stability"]
-    published_verdict = (f"PD {'stable' if ps['pd_absolutely_stable'] else 'not stable'}, "
-                         f"PID {'stable' if ps['pid_absolutely_stable'] else 'not'}")
     fig = np.load(src / "figures.npz")
     body = rep.section("Chapter 4: FT and FVT tension control (simulated WAM and DLOs)")
+    _table_4_1(rep, body, pub, table, quarantined)
+    _ft_axes(body, pub, table)
+    _rise_increase(rep, body, pub, table)
+    _ch4_claims(rep, body, pub["ch4_claims"], table, fig)
+    _cleat_table(rep, body, pub, cleat)
+    _joint_limits(rep, body, src)
+    _stability(rep, body, pub, stab)
+    _figures(ctx, body, pub, table, cleat, stab, fig, out)
+
+
+def _published_verdict(pub: dict) -> str:
+    ps = pub["stability"]
+    return (f"PD {'stable' if ps['pd_absolutely_stable'] else 'not stable'}, "
+            f"PID {'stable' if ps['pid_absolutely_stable'] else 'not'}")
+
+
+def _table_4_1(rep: Report, body: list, pub: dict, table: dict, quarantined: dict) -> None:
+    """Table 4.1 beside the published rows, and its reading."""
     p41 = pub["table_4_1"]
     t = Table("table_4_1", p41["source"] + "; ours: the simulated runs",
               ["controller", "DLO", "error in |f| (N)", "published", "offset angle (deg)",
@@ -131,6 +146,10 @@ def chapter4(ctx, rep: Report, pub: dict, out: Path) -> None:
                      f"{worst['controller']} with the {worst['dlo']}; published: within "
                      f"{within:.2f} N);"
                      " the FT offset angles and the rise times are compared row by row."))
+
+
+def _ft_axes(body: list, pub: dict, table: dict) -> None:
+    """The FT runs' per-axis errors and the offset angle's range."""
     ta = Table("ft_axes", pub["ft_axes"]["source"] + " and the offset angle's range",
                ["DLO", "x (N)", "y (N)", "z (N)", "published x / y / z", "offset range (deg)",
                 "published range"])
@@ -146,6 +165,10 @@ def chapter4(ctx, rep: Report, pub: dict, out: Path) -> None:
                f"{r['offset_angle_min_deg']:.1f} - {r['offset_angle_max_deg']:.1f}",
                f"{po[0]} - {po[1]}")
     body.append(("table", ta))
+
+
+def _rise_increase(rep: Report, body: list, pub: dict, table: dict) -> None:
+    """How much slower the rope rises than the fishing line, and Figure 4.8's correlation."""
     tr = Table("rise_increase", pub["rise_time_increase"]["source"],
                ["quantity", "ours", "published", "difference", "reading"])
     for ctl in ("FT", "FVT"):
@@ -160,7 +183,10 @@ def chapter4(ctx, rep: Report, pub: dict, out: Path) -> None:
             compare(rep, tr, "fig4_8", f"{name}: r(offset, inverse condition number)",
                     r["offset_vs_inv_cond_r"], None, "Figure 4.8's claim: they move together")
     body.append(("table", tr))
-    _ch4_claims(rep, body, pub["ch4_claims"], table, fig)
+
+
+def _cleat_table(rep: Report, body: list, pub: dict, cleat: dict) -> None:
+    """The cleat's FVT phases, its feedforward peaks and the rope's passes."""
     tc = Table("cleat", pub["cleat"]["source"] + "; ours: the simulated figure-eight",
                ["phase", "ours (N)", "published (N)", "reading"])
     for ph in ("phase1", "phase4"):
@@ -192,6 +218,12 @@ def chapter4(ctx, rep: Report, pub: dict, out: Path) -> None:
            "a completed figure-eight", reading)
     rep.numbers["cleat"] = {"ours": cleat, "published": pub["cleat"]}
     body.append(("table", tc))
+
+
+def _joint_limits(rep: Report, body: list, src: Path) -> None:
+    """How often a joint came near its limit (when dlo.analysis measured it)."""
+    import numpy as np
+
     lim_path = src / "joint_limits.json"
     if lim_path.exists():
         lim = read_json(lim_path)
@@ -209,6 +241,11 @@ def chapter4(ctx, rep: Report, pub: dict, out: Path) -> None:
                    f"J{k + 1} {row['closest_deg'][k]:.1f} deg")
         rep.numbers["joint_limits"] = lim
         body.append(("table", tl))
+
+
+def _stability(rep: Report, body: list, pub: dict, stab: dict) -> None:
+    """The circle criterion's verdicts per DLO, joint and compensator, and their reading."""
+    published_verdict = _published_verdict(pub)
     ts = Table("stability", "Absolute stability (circle criterion, eq. 4.10-4.11, per joint "
                "with J J^T folded into the nonlinearity, at the joint configurations of the "
                "post runs): k_max min Re G_i over frequency, worst configuration (stable if "
@@ -258,6 +295,16 @@ def chapter4(ctx, rep: Report, pub: dict, out: Path) -> None:
                  "verdict does not depend on them (its integrator makes Re H -> -inf as "
                  "w -> 0)."))
 
+
+
+def _figures(ctx, body: list, pub: dict, table: dict, cleat: dict, stab: dict, fig,
+             out: Path) -> None:
+    """Figures 4.6 and 4.8-4.12 and the cleat's rope."""
+    import numpy as np
+
+    from stages.report import figures
+
+    rope = stab["dlos"]["rope"]
     ny = np.load(ctx.input("dlo.stability", "nyquist.npz"))
     j1 = next(iter(rope["joints"]))
     figures.nyquist(ny["w"], {c: ny[f"rope/{j1}/{c}/re"] + 1j * ny[f"rope/{j1}/{c}/im"]

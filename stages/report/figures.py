@@ -11,7 +11,14 @@ from pathlib import Path
 
 import numpy as np
 
-DPI = 110   # params: report.figure_dpi (set by the stage)
+
+def resolution(dpi: int):
+    """The figures' resolution (params report.figure_dpi) for the ``with`` block that draws
+    them: matplotlib's savefig.dpi, scoped, not a module global."""
+    _plt()
+    import matplotlib
+
+    return matplotlib.rc_context({"savefig.dpi": int(dpi)})
 
 
 def _plt():
@@ -27,7 +34,7 @@ def _plt():
 
 def _save(fig, path: Path) -> Path:
     fig.tight_layout()
-    fig.savefig(path, dpi=DPI, metadata={"Software": None})
+    fig.savefig(path, metadata={"Software": None})        # at the block's resolution()
     import matplotlib.pyplot as plt
 
     plt.close(fig)

@@ -5,7 +5,7 @@ masses from Barrett's WAM datasheet (as used by libbarrett's default configurati
 limits from the datasheet. Forward kinematics match the DH table (tests check it against a
 plain numpy DH chain). No simulator import here: this module writes URDF text.
 
-Standard DH (../shared/facts/pybullet.md):
+Standard DH (docs/sources.md, PyBullet):
 frame i = frame i-1 * Rz(q_i) Tz(d_i) Tx(a_i) Rx(alpha_i).
 In URDF the rotation about z comes first, so joint i sits at the constant part of row i-1.
 """

@@ -1,4 +1,4 @@
-"""The BioTac's electrode layout in its sensor frame (../shared/facts/biotac.md, table 1.1):
+"""The BioTac's electrode layout in its sensor frame (docs/sources.md, BioTac 1):
 what a lab's code needs to place the 19 electrodes (the ICRA 2019 network's voxel grid), shared
 with the simulated sensor (stages/tactile/sim/biotac.py).
 

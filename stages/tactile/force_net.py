@@ -4,7 +4,8 @@ Three parts, read top to bottom: a reader for TensorFlow 1 checkpoints (the "ten
 a LevelDB-format sorted table of BundleEntryProto records in the .index file, raw tensor bytes
 in the .data file) in plain Python, no TensorFlow; the network with the checkpoint's weights
 mapped in; its preprocessing from tared electrode values (the electrode voxel grid, the contact
-point estimate and its one-hot grid, the PDC gate). Facts: ../shared/facts/icra19-force-net.md.
+point estimate and its one-hot grid, the PDC gate). Facts: docs/sources.md, the ICRA 2019
+force network.
 
 Tare sign: the network takes raw counts minus the no-contact baseline, as the original code
 tares; raw counts fall under compression, so a press gives negative tared values, and the
@@ -33,10 +34,8 @@ class CheckpointError(Exception):
 
 
 # -- crc32c (Castagnoli), as TensorFlow checks tensor data ------------------------------------
-# Pure Python, table-driven: 0.15 s over the ICRA 2019 checkpoint's 1.15 MB, about 400x a
-# compiled CRC and 95 % of the checkpoint's read, but 1 % of the benchmark's inference and read
-# once per stage (bench_force_net.py, AMD EPYC, 2026-12-18). A dependency (google-crc32c) would
-# buy 0.15 s per stage: not worth one more package to install; revisit for larger checkpoints.
+# Pure Python and table-driven: slow per byte, but read once per stage on a 1 MB checkpoint
+# (its cost against the inference: benchmarks/bench_force_net.py, docs/cnn.md).
 
 
 def _crc32c_table() -> list[int]:
@@ -223,8 +222,9 @@ ELECTRODE_VOXELS = voxel_index(POS_M)
 
 
 def contact_point(tared: np.ndarray) -> np.ndarray:
-    """Lin et al. (biotac.md 4): sum(e^2 p) / sum(e^2), projected to a 5.5 mm radius (the whole
-    vector on the tip, x > 0; only (y, z) on the cylinder). (n, 19) -> (n, 3) metres."""
+    """Lin et al. (docs/sources.md, BioTac 4): sum(e^2 p) / sum(e^2), projected to a 5.5 mm
+    radius (the whole vector on the tip, x > 0; only (y, z) on the cylinder). (n, 19) -> (n, 3)
+    metres."""
     e2 = np.asarray(tared, dtype=np.float64) ** 2
     c = e2 @ POS_M / np.maximum(e2.sum(axis=1, keepdims=True), 1e-30)
     r = 0.0055
@@ -251,7 +251,7 @@ def voxelise(tared: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def normal_direction(tared: np.ndarray) -> np.ndarray:
-    """-sum(e_i n_i), normalised (biotac.md 4)."""
+    """-sum(e_i n_i), normalised (docs/sources.md, BioTac 4)."""
     d = -np.asarray(tared, dtype=np.float64) @ ELECTRODE_NORMALS
     return d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-12)
 

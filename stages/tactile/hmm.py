@@ -9,11 +9,11 @@ scaling cannot represent (a frame that no reachable state explains within e^-745
 both agree with hmmlearn (tests/test_hmm.py). On the paper profile's shape this fits 11x faster
 than hmmlearn's default (benchmarks/bench_hmm.py).
 
-Two guards the dissertation's data need (../shared/facts/models.md): features are standardised
-(the log-likelihoods are still reported in the original units: the Jacobian of the scaling is
-added back), and every covariance gets a floor ``cov_floor * I`` (in standardised units), since
-plain EM drives full covariances singular on correlated 40-dim tactile data. Exact zeros in the
-start and transition probabilities stay exactly -inf in log space.
+Two guards the dissertation's data need (docs/sources.md, Models and metrics): features are
+standardised (the log-likelihoods are still reported in the original units: the Jacobian of the
+scaling is added back), and every covariance gets a floor ``cov_floor * I`` (in standardised units),
+since plain EM drives full covariances singular on correlated 40-dim tactile data. Exact zeros in
+the start and transition probabilities stay exactly -inf in log space.
 
 The API follows hmmlearn: ``fit(sequences)``, ``score(sequence)``, ``score_samples(sequence)``.
 """

@@ -1,6 +1,6 @@
 """Tactile images: 19 electrode changes -> a 20 x 20 grayscale image (Chapter 3.3.2).
 
-The electrodes sit at the unrolled 2-D layout of the BioTac GUI (../shared/facts/biotac.md
+The electrodes sit at the unrolled 2-D layout of the BioTac GUI (docs/sources.md, BioTac
 1.2); their values are interpolated with a triangle-based cubic (Clough-Tocher) interpolant,
 the counterpart of MATLAB's griddata 'cubic', onto a 20 x 20 grid of pixel centres spanning the
 layout's bounding box. Pixels outside the electrodes' convex hull are 0 (about 150 of the 400
@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
-# Unrolled layout (mm): X lateral, Y from the tip toward the base (biotac.md 1.2).
+# Unrolled layout (mm): X lateral, Y from the tip toward the base (docs/sources.md, BioTac 1).
 LAYOUT_XY = np.array([
     [6.45, 7.58], [3.65, 11.28], [3.65, 14.78], [6.45, 16.58], [3.65, 19.08], [6.45, 21.98],
     [0.00, 4.38], [1.95, 6.38], [-1.95, 6.38], [0.00, 8.38], [-6.45, 7.58], [-3.65, 11.28],

@@ -6,8 +6,8 @@ found in it (each with the no-contact window before it, where one lies there) an
 lab recorded one, a separate no-contact recording per finger. Real recordings have warts the
 testbed's do not, and every step below decides from the data what it can use and says so:
 
-- **Tare, per contact** (BioTac baselines drift 50-400 counts within a session; docs/biotac.md
-  section 3): the contact's own no-contact window when the evidence says it is one (the force
+- **Tare, per contact** (BioTac baselines drift 50-400 counts within a session; docs/sources.md,
+  BioTac 3): the contact's own no-contact window when the evidence says it is one (the force
   within ``min_force_n`` (L1) of the recording's rest level, the electrodes within the drift
   of the no-contact recording where there is one); otherwise the no-contact recording for the
   electrodes and the rest level for the force (the sensor's own zero unless the mapping stated
@@ -41,10 +41,10 @@ from stages.logs.reader import FAST, LogError, decode_generic, scan_mcap
 
 WRENCH, EVENTS = "/ft/wrench", "/press/events"
 #: An unloaded BioTac sits 50-400 counts from a baseline taken earlier in the session
-#: (docs/biotac.md section 3): a no-contact level further off than this is not this finger's.
+#: (docs/sources.md, BioTac 3): a no-contact level further off than this is not this finger's.
 DRIFT_COUNTS = 400.0
 #: A pressed BioTac's electrodes respond to the force: the sum over the 19 of |least-squares
-#: slope of counts against |F|| is 1,100-2,000 counts per N on real fingers (docs/biotac.md
+#: slope of counts against |F|| is 1,100-2,000 counts per N on real fingers (docs/sources.md, BioTac
 #: section 3); an unpressed finger's is its noise's (a few counts per N). A finger under a
 #: tenth of the weakest real one is not evaluated.
 MIN_SENSITIVITY = 100.0

@@ -147,7 +147,9 @@ def demonstration(scene: Scene, cleat: dict, rope_radius: float, rng: np.random.
     return out
 
 
-def run_cleat(dlo: DLO, robot: RobotConfig, scene: Scene, cleat: dict, demo: dict,
+# kept whole: the four phases of 4.5.2 in one simulation loop with shared state (the rope,
+# the controller, the regrip); split, every phase would take and hand back the whole state
+def run_cleat(dlo: DLO, robot: RobotConfig, scene: Scene, cleat: dict, demo: dict,  # noqa: PLR0915
               seed: int) -> RunLog:
     """The four phases of 4.5.2 with the FVT controller and the rope.
 

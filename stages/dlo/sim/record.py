@@ -19,11 +19,11 @@ from __future__ import annotations
 import json
 import math
 import time
-from datetime import datetime
 
 import numpy as np
 
 from pipeline import stage
+from stages.logs.recording import package_version, start_ns
 
 TOPICS = {
     "/dlo/control": "mfm_msgs/msg/TensionControl",
@@ -53,8 +53,7 @@ def dlo_from(params, name: str):
 
 
 def _start_ns(start_iso: str, index: int) -> int:
-    start = datetime.fromisoformat(start_iso.replace("Z", "+00:00"))
-    return (int(start.timestamp()) + 600 * index) * 1_000_000_000
+    return start_ns(start_iso, 600 * index)             # run k: + 10 min
 
 
 def encode_run(log, t0_ns: int) -> list[tuple[str, int, bytes]]:
@@ -209,8 +208,10 @@ def _write_demo(path, demo: dict, t0_ns: int, meta: dict) -> None:
 
 
 @stage("dlo.record", foreach=["post", "cleat"], recording=True,
-       params=["dlo.record", "dlo.robot", "wam", "dlo.fishing_line", "dlo.rope", "dlo.post",
-               "dlo.cleat", "dlo.tuning"],
+       # the cleat is tuned on the post's rope and reads the post's table; the post never reads
+       # the cleat's, so a cleat param reruns only the cleat
+       params=["dlo.record", "dlo.robot", "wam", "dlo.fishing_line@post", "dlo.rope", "dlo.post",
+               "dlo.cleat@cleat", "dlo.tuning"],
        outputs=["dlo/{item}/"])
 def record(ctx) -> None:
     """Run the Chapter 4 task on the DLO testbed and log every run as MCAP."""
@@ -294,7 +295,8 @@ def write_run(path, meta: dict, robot: dict, res: dict) -> None:
     from stages.logs.mcap_io import RawLogWriter
 
     info = res["info"]
-    record = {**meta, "source": "simulation", "simulator": f"pybullet {_version('pybullet')}",
+    record = {**meta, "source": "simulation",
+              "simulator": f"pybullet {package_version('pybullet')}",
               "phases": json.dumps(res["phases"]), "control_hz": robot["control_hz"],
               "physics_hz": robot["physics_hz"], "tuning_probes": json.dumps(res["probes"])}
     for k, v in info.items():
@@ -307,13 +309,4 @@ def write_run(path, meta: dict, robot: dict, res: dict) -> None:
         for topic, stamp, data in res["messages"]:
             w.write(topic, stamp, data)
         w.finish()
-
-
-def _version(dist: str) -> str:
-    from importlib import metadata
-
-    try:
-        return metadata.version(dist)
-    except metadata.PackageNotFoundError:
-        return "unknown"
 

@@ -9,7 +9,7 @@ orientation held (stages.dlo.controllers.dls_joint_velocity), integrated into a 
 trajectory, and tracked by a joint-space impedance with the WAM's servo gains plus gravity
 compensation (TORQUE_CONTROL), so the hand has the arm's own, posture-dependent compliance.
 
-Physics choices (../shared/facts/pybullet.md):
+Physics choices (docs/sources.md, PyBullet):
 - The DLO is a chain of capsule bodies joined by point-to-point constraints, no self-collision,
   colliding only with the environment (collision groups set explicitly). Physics runs at
   ``physics_hz`` (default 2 kHz: 4 sub-steps per control step, stepped by hand, never
@@ -168,7 +168,8 @@ def _tool_links(cfg: RobotConfig) -> str:
 
 
 def rotvec_error(r_des: np.ndarray, r: np.ndarray) -> np.ndarray:
-    """Rotation vector of R_des R^T (the orientation error that converges, pybullet.md)."""
+    """Rotation vector of R_des R^T (the orientation error that converges; docs/sources.md,
+    PyBullet)."""
     e = r_des @ r.T
     c = max(-1.0, min(1.0, (e[0, 0] + e[1, 1] + e[2, 2] - 1.0) / 2.0))
     w = np.array([e[2, 1] - e[1, 2], e[0, 2] - e[2, 0], e[1, 0] - e[0, 1]])

@@ -139,31 +139,49 @@ def expected_runs(controllers: list[str], dlos: list[str]) -> list[str]:
 def analysis(ctx) -> None:
     """Table 4.1, the per-axis FT errors, the FVT internals and the figures' data."""
     import json
-    import math
 
     import numpy as np
 
-    from stages.dlo.analysis import (
-        cleat_passes,
-        hitch_part,
-        is_figure_eight,
-        near_limits,
-        offset_angle_deg,
-    )
+    a = ctx.params.table("dlo.analysis")
+    runs, joints, quarantined = _read_post_runs(ctx, a)
+    table, series = {}, {}
+    for name, run in runs.items():
+        table[name] = summarise(run, a["transient_s"])
+        for k, v in _run_series(run, table[name]["controller"], a["figure_hz"]).items():
+            series[f"{name}/{k}"] = v
+        ctx.log.info("%s: |f| error %.3f +- %.3f N, rise time %.3f s", name,
+                     table[name]["force_error_mean_n"], table[name]["force_error_std_n"],
+                     table[name]["rise_time_95_s"])
+    cleat, joints["cleat"] = _cleat(ctx, a, series)
+    limits = _joint_limits(ctx, a, joints)
+    (ctx.out / "joint_limits.json").write_text(json.dumps(limits, indent=2, sort_keys=True)
+                                               + "\n")
+    (ctx.out / "cleat.json").write_text(json.dumps(cleat, indent=2, sort_keys=True) + "\n")
+    (ctx.out / "table41.json").write_text(json.dumps(table, indent=2, sort_keys=True) + "\n")
+    (ctx.out / "quarantined.json").write_text(json.dumps(quarantined, indent=2) + "\n")
+    with open(ctx.out / "figures.npz", "wb") as fh:
+        np.savez(fh, **dict(sorted(series.items())))
+    metrics = {f"{name}.{k}": v for name, row in table.items() for k, v in row.items()
+               if isinstance(v, float)}
+    metrics.update({f"cleat.{k}": v for k, v in cleat.items() if isinstance(v, float)})
+    metrics.update({f"{name}.near_limit_fraction": row["any_fraction"]
+                    for name, row in limits.items()})
+    metrics["quarantined_runs"] = quarantined
+    ctx.metrics(metrics)
+
+
+def _read_post_runs(ctx, a: dict) -> tuple[dict, dict, list[dict]]:
+    """Every post run dlo.post's controllers x DLOs expect, read and checked; a bad one fails
+    the stage, or is quarantined (a reason without a path: an output must not hold one)."""
     from stages.dlo.logs import read_joint_states, read_run
     from stages.logs.reader import LogError
-    from stages.robot.wam import LIMITS
 
-    a = ctx.params.table("dlo.analysis")
     folder = ctx.input("dlo.record@post", "dlo/post")
     expected = expected_runs(ctx.params["dlo.post.controllers"], ctx.params["dlo.post.dlos"])
-    quarantine = a["on_bad_run"] == "quarantine"
-    quarantined: list[dict] = []   # {run, reason}: no path (an output must not hold one)
+    quarantined: list[dict] = []
 
     def bad(name: str, message: str, what: str) -> None:
-        """A bad run: fail with ``message`` (which names the file), or quarantine it with
-        ``what`` alone (no path)."""
-        if not quarantine:
+        if a["on_bad_run"] != "quarantine":
             raise MFMError(f"dlo.analysis: {message} (set dlo.analysis.on_bad_run = "
                            f"\"quarantine\" to leave this run out of Table 4.1 instead)")
         ctx.log.warning("quarantined %s: %s", name, message)
@@ -186,37 +204,49 @@ def analysis(ctx) -> None:
     if not runs:
         raise MFMError(f"dlo.analysis: no usable controller log in {folder} (expected "
                        f"{', '.join(r + '.mcap' for r in expected)})")
-    table, series = {}, {}
-    for name, run in runs.items():
-        table[name] = summarise(run, a["transient_s"])
-        step = max(1, int(round(_rate(run) / a["figure_hz"])))
-        f = run["force"]
-        fig = {"t": run["t"][::step], "force_mag": np.linalg.norm(f, axis=1)[::step],
-               "inv_cond": run["inverse_condition_number"][::step],
-               "grasp": run["grasp_position"][::step]}
-        if table[name]["controller"] == "FT":
-            fig["offset_deg"] = offset_angle_deg(f, run["force_reference"])[::step]
-        else:
-            fig["u_f"] = run["u_f"][::step]
-            v_cmd = run["command_velocity"]
-            fig["angle_force_command_deg"] = offset_angle_deg(f, v_cmd)[::step]
-            fig["angle_desired_command_deg"] = offset_angle_deg(run["velocity_reference"],
-                                                                v_cmd)[::step]
-        # the step response (Figure 4.11): the first two seconds at full rate
-        first = run["t"] <= 2.0
-        fig["step_t"] = run["t"][first]
-        fig["step_force_mag"] = np.linalg.norm(f[first], axis=1)
-        for k, v in fig.items():
-            series[f"{name}/{k}"] = np.asarray(v, dtype=np.float64)
-        ctx.log.info("%s: |f| error %.3f +- %.3f N, rise time %.3f s", name,
-                     table[name]["force_error_mean_n"], table[name]["force_error_std_n"],
-                     table[name]["rise_time_95_s"])
+    return runs, joints, quarantined
+
+
+def _run_series(run: dict, controller: str, figure_hz: float) -> dict:
+    """A run's figure data at figure_hz (and its first two seconds at full rate, Figure 4.11)."""
+    import numpy as np
+
+    from stages.dlo.analysis import offset_angle_deg
+
+    step = max(1, int(round(_rate(run) / figure_hz)))
+    f = run["force"]
+    fig = {"t": run["t"][::step], "force_mag": np.linalg.norm(f, axis=1)[::step],
+           "inv_cond": run["inverse_condition_number"][::step],
+           "grasp": run["grasp_position"][::step]}
+    if controller == "FT":
+        fig["offset_deg"] = offset_angle_deg(f, run["force_reference"])[::step]
+    else:
+        fig["u_f"] = run["u_f"][::step]
+        v_cmd = run["command_velocity"]
+        fig["angle_force_command_deg"] = offset_angle_deg(f, v_cmd)[::step]
+        fig["angle_desired_command_deg"] = offset_angle_deg(run["velocity_reference"],
+                                                            v_cmd)[::step]
+    first = run["t"] <= 2.0
+    fig["step_t"] = run["t"][first]
+    fig["step_force_mag"] = np.linalg.norm(f[first], axis=1)
+    return {k: np.asarray(v, dtype=np.float64) for k, v in fig.items()}
+
+
+def _cleat(ctx, a: dict, series: dict) -> tuple[dict, dict]:
+    """The cleat's summary, its figure data (into ``series``) and the rope's passes at the end
+    of each phase (simulated runs log its centreline); and its joint states."""
+    import numpy as np
+
+    from stages.dlo.analysis import cleat_passes, hitch_part, is_figure_eight
+    from stages.dlo.logs import read_joint_states, read_run
+    from stages.logs.reader import LogError
+
     cleat_path = ctx.input("dlo.record@cleat", "dlo/cleat") / "fvt-rope.mcap"
     if not cleat_path.exists():
         raise MFMError(f"dlo.analysis: {cleat_path} is missing (the cleat task's FVT run)")
     try:
         crun = read_run(cleat_path)
-        joints["cleat"] = read_joint_states(cleat_path)
+        js = read_joint_states(cleat_path)
     except LogError as e:  # the task's only run: nothing to report without it, in any mode
         raise MFMError(f"dlo.analysis: {e} (the cleat task has this one run, so it cannot be "
                        f"quarantined)") from None
@@ -226,7 +256,6 @@ def analysis(ctx) -> None:
     series["cleat/force_mag"] = np.linalg.norm(crun["force"], axis=1)[::step]
     series["cleat/phase"] = crun["phase"][::step].astype(np.float64)
     series["cleat/active"] = crun["active"][::step].astype(np.float64)
-    # where the rope lies at the end of each phase (simulated runs log its centreline)
     geo = json_value(crun["meta"].get("cleat_geometry", "{}"), dict)
     ends = {e[1]: e[0] for e in crun["events"] if e[2] == "end"}
     shapes = crun["shapes"]
@@ -244,8 +273,19 @@ def analysis(ctx) -> None:
         # the outcome, from the log (the run's metadata says the same, as recorded)
         cleat["cleat_passes"] = cleat["passes_after"].get(crun["phases"][-1], [])
         cleat["figure_eight"] = is_figure_eight(cleat["cleat_passes"])
-    # how close the arm came to its joint limits, per run (a joint on its limit sends every
-    # limit impulse to the wrist sensor, and its motion is not the controller's)
+    return cleat, js
+
+
+def _joint_limits(ctx, a: dict, joints: dict) -> dict:
+    """How close the arm came to its joint limits, per run (a joint on its limit sends every
+    limit impulse to the wrist sensor, and its motion is not the controller's)."""
+    import math
+
+    import numpy as np
+
+    from stages.dlo.analysis import near_limits
+    from stages.robot.wam import LIMITS
+
     margin = math.radians(a["limit_margin_deg"])
     limits = {name: {"margin_deg": a["limit_margin_deg"], **near_limits(
         js["position"], np.asarray(LIMITS, float), margin)} for name, js in joints.items()}
@@ -253,17 +293,4 @@ def analysis(ctx) -> None:
         row["closest_deg"] = [math.degrees(x) for x in row.pop("closest_rad")]
         ctx.log.info("%s: a joint within %.1f deg of a limit in %.1f %% of the steps", name,
                      a["limit_margin_deg"], 100 * row["any_fraction"])
-    (ctx.out / "joint_limits.json").write_text(json.dumps(limits, indent=2, sort_keys=True)
-                                               + "\n")
-    (ctx.out / "cleat.json").write_text(json.dumps(cleat, indent=2, sort_keys=True) + "\n")
-    (ctx.out / "table41.json").write_text(json.dumps(table, indent=2, sort_keys=True) + "\n")
-    (ctx.out / "quarantined.json").write_text(json.dumps(quarantined, indent=2) + "\n")
-    with open(ctx.out / "figures.npz", "wb") as fh:
-        np.savez(fh, **dict(sorted(series.items())))
-    metrics = {f"{name}.{k}": v for name, row in table.items() for k, v in row.items()
-               if isinstance(v, float)}
-    metrics.update({f"cleat.{k}": v for k, v in cleat.items() if isinstance(v, float)})
-    metrics.update({f"{name}.near_limit_fraction": row["any_fraction"]
-                    for name, row in limits.items()})
-    metrics["quarantined_runs"] = quarantined
-    ctx.metrics(metrics)
+    return limits

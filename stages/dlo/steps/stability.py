@@ -35,161 +35,44 @@ from pipeline import MFMError, stage
                "dlo.analysis.on_bad_run"],
        outputs=["stability.json", "nyquist.npz"])
 def stability(ctx) -> None:
+    """Read the post runs, analyse each DLO (stages/dlo/stability.py), write the verdicts."""
     import json
     import math
 
     import numpy as np
 
-    from stages.dlo.logs import read_joint_states, read_run
-    from stages.dlo.stability import (
-        circle_criterion,
-        joint_coupling,
-        loop_transfer,
-        pd,
-        pi,
-        pid,
-        task_rotation,
-        with_force_filter,
-    )
-    from stages.logs.reader import LogError
-    from stages.robot.wam import kinematics
+    from stages.dlo.stability import analyse_dlo
 
     s = ctx.params.table("dlo.stability")
-    tool = (0.0, 0.0, ctx.params["dlo.robot.sensor_length"] + ctx.params["dlo.robot.hand_length"])
-    folder = ctx.input("dlo.record@post", "dlo/post")
     w = np.logspace(s["w_min_log10"], s["w_max_log10"], int(s["points"]))
     names = list(s["joints"])
-    index = [int(n[1:]) - 1 for n in names]
     result = {"method": "eq. 4.11 per joint, J J^T folded into the nonlinearity "
                         "(stages/dlo/stability.py)", "dlos": {}, "not_analysed": []}
     arrays = {"w": w}
-    # the rope is the dissertation's case (its k_max is the rope's): its FT run must read;
-    # another DLO's damaged run is left out under dlo.analysis.on_bad_run = "quarantine"
-    quarantine = ctx.params["dlo.analysis.on_bad_run"] == "quarantine"
     dlos = list(ctx.params["dlo.post.dlos"])
     if "rope" not in dlos:
         raise MFMError("dlo.stability: dlo.post.dlos has no \"rope\" (4.4.3 analyses the "
                        "braided rope's k_max)")
     for dlo in sorted(dlos, key=lambda x: x != "rope"):
-        ft_path = folder / f"ft-{dlo}.mcap"
-        try:
-            if not ft_path.exists():
-                raise MFMError(f"dlo.stability: {ft_path} is missing (the FT run with the "
-                               f"{dlo} gives the compensator gains and the configurations)")
-            paths = [ft_path] + [p for p in [folder / f"fvt-{dlo}.mcap"] if p.exists()]
-            logs = [(p, read_run(p), read_joint_states(p)) for p in paths]
-        except (LogError, MFMError) as exc:
-            if dlo == "rope" or not quarantine:
-                raise
-            ctx.log.warning("dlo.stability: %s left out: %s", dlo, exc)
+        read = _read_dlo(ctx, dlo)
+        if read is None:
             result["not_analysed"].append({"dlo": dlo, "reason": "a damaged or missing run "
                                            "(see dlo.analysis's quarantine list)"})
             continue
-        meta = logs[0][1]["meta"]
-        ku, tu = float(meta["k_u"]), float(meta["t_u"])
+        meta, gains, comps, configs, run_rows = read
         props = ctx.params.table(f"dlo.{dlo}")
         ea = props["youngs_modulus"] * math.pi * props["diameter"] ** 2 / 4.0
         free_length = float(meta["free_length_m"])
         k_max = ea / free_length
-        # ZN's PD as the recording computed it (tasks.ziegler_nichols), from its metadata
-        gains = {"PD": {"kp": float(meta["zn_kp"]), "kd": float(meta["zn_kd"])},
-                 "PID": {"kp": 0.6 * ku, "ki": 1.2 * ku / tu, "kd": 0.075 * ku * tu},
-                 "as_run": {"kp": float(meta["kp"]), "kd": float(meta["kd"]),
-                            "derivative_tau_s": float(meta.get("derivative_tau_s", 0.0)),
-                            "force_tau_s": float(meta.get("force_tau_s", 0.0))}}
-        comps = {"PD": pd(gains["PD"]["kp"], gains["PD"]["kd"]),
-                 "PID": pid(gains["PID"]["kp"], gains["PID"]["ki"], gains["PID"]["kd"]),
-                 "as_run": with_force_filter(pd(gains["as_run"]["kp"], gains["as_run"]["kd"],
-                                                gains["as_run"]["derivative_tau_s"]),
-                                             gains["as_run"]["force_tau_s"])}
-        configs, run_rows = [], []
-        for path, run, js in logs:
-            m = run["meta"]
-            if m["controller"] == "FVT":
-                # the FVT loop linearised about u_f = 0: x* (k_P + k_D s)
-                lin = {k: float(m["speed_m_s"]) * float(m[k]) for k in ("kp", "kd")}
-                if not all(math.isclose(lin[k], gains["as_run"][k], rel_tol=1e-6, abs_tol=1e-12)
-                           for k in lin):
-                    raise MFMError(f"dlo.stability: {path.name}: the FVT loop linearised "
-                                   f"(x* k_P = {lin['kp']:.4g}, x* k_D = {lin['kd']:.4g}) is "
-                                   f"not the FT run's ({gains['as_run']['kp']:.4g}, "
-                                   f"{gains['as_run']['kd']:.4g}); this analysis assumes it is")
-            k = np.searchsorted(js["stamp"], run["stamp"])
-            k = np.clip(k, 0, len(js["stamp"]) - 1)
-            if not np.array_equal(js["stamp"][k], run["stamp"]):
-                raise MFMError(f"dlo.stability: {path.name}: /wam/joint_states does not carry "
-                               f"a sample at every control step (expected equal stamps)")
-            q = js["position"][k]
-            # the rotation is fitted on every 25th step (50 ms): a few hundred points fix it
-            fit = np.arange(0, len(q), 25)
-            base = np.array([kinematics(q[i], tool)[0] for i in fit])
-            rot, resid = task_rotation(run["grasp_position"][fit], base)
-            use = np.flatnonzero(run["t"] >= float(s["transient_s"]))
-            if len(use) == 0:
-                raise MFMError(f"dlo.stability: {path.name} ends before transient_s = "
-                               f"{s['transient_s']} s")
-            pick = use[np.linspace(0, len(use) - 1, int(s["configurations"])).round()
-                       .astype(int)]
-            for i in pick:
-                f = run["force"][i]
-                if np.linalg.norm(f) < 1e-9:
-                    continue
-                # the hand stretches the DLO by moving against its pull
-                d = -(rot @ f) / np.linalg.norm(f)
-                jac = kinematics(q[i], tool)[2]
-                configs.append(joint_coupling(jac, d, float(ctx.params["dlo.robot.dls_damping"])))
-            run_rows.append({"run": path.stem, "task_fit_residual_m": resid,
-                             "configurations": int(len(pick))})
-        a = np.array([c[0] for c in configs])
-        b = np.array([c[1] for c in configs])
-        # 4.4.3's diagonal dominance: every analysed joint moves with its own coupling (a share
-        # a_i b_i >= 0); where the inverse drives two joints against each other (shares of
-        # opposite sign, e.g. J1 and J3 with the wrist on a limit) the per-joint loops are not
-        # the system's, and the verdict is also given over the dominant configurations alone
-        dominant = ((a * b)[:, index] >= 0.0).all(axis=1)
-        dlo_out = {"k_max_n_per_m": k_max, "ea_n": ea, "free_length_m": free_length,
-                   "gains": gains, "runs": run_rows, "configurations": len(configs),
-                   "gain_share_sum": [float((a * b).sum(1).min()), float((a * b).sum(1).max())],
-                   "dominant_fraction": float(dominant.mean()), "joints": {}}
-        for pos, (name, ji) in enumerate(zip(names, index, strict=True)):
-            # the motor parameters are lists parallel to `joints`; ji is the Jacobian's column
-            n = s["gear_ratio"][pos]
-            km = s["torque_constant"][pos] * n
-            jj = s["rotor_inertia"][pos] * n * n + s["link_inertia"][pos]
-            bb = s["viscous_friction"][pos]
-            cv = pi(s["velocity_kp"][pos], s["velocity_ki"][pos])
-            row = {"K_m": km, "J": jj, "B": bb,
-                   "a_m": [float(np.abs(a[:, ji]).min()), float(np.abs(a[:, ji]).max())],
-                   "gain_share": [float((a[:, ji] * b[:, ji]).min()),
-                                  float((a[:, ji] * b[:, ji]).max())]}
-            for cname, cf in comps.items():
-                worst, passed, passed_dominant = None, 0, 0
-                for c in range(len(configs)):
-                    num, den = loop_transfer(km, jj, bb, cv, cf, gain=a[c, ji] * b[c, ji],
-                                             coupling=a[c, ji] ** 2)
-                    res = circle_criterion(num, den, k_max, w)
-                    passed += res["stable"]
-                    passed_dominant += bool(res["stable"] and dominant[c])
-                    if worst is None or res["min_real"] < worst["min_real"]:
-                        worst = res
-                row[cname] = {"stable": passed == len(configs),
-                              "stable_fraction": passed / len(configs),
-                              "stable_where_dominant": bool(passed_dominant == dominant.sum()),
-                              "worst_kmax_re": worst["min_real"] * k_max,
-                              "at_w_rad_s": worst["at_w"]}
-                arrays[f"{dlo}/{name}/{cname}/re"] = worst["h"].real
-                arrays[f"{dlo}/{name}/{cname}/im"] = worst["h"].imag
-            dlo_out["joints"][name] = row
+        out, curves = analyse_dlo(configs, comps, s, names, k_max, w)
+        result["dlos"][dlo] = {"k_max_n_per_m": k_max, "ea_n": ea, "free_length_m": free_length,
+                               "gains": gains, "runs": run_rows, **out}
+        arrays |= {f"{dlo}/{k}": v for k, v in curves.items()}
+        for name, row in out["joints"].items():
             ctx.log.info("%s %s: PD %s, PID %s, as run %s (worst k_max Re G %.3g / %.3g / "
                          "%.3g; stable if > -1)", dlo, name, *(
                              "stable" if row[c]["stable"] else "NOT" for c in comps),
                          *(row[c]["worst_kmax_re"] for c in comps))
-        dlo_out["verdict"] = {c: all(r[c]["stable"] for r in dlo_out["joints"].values())
-                              for c in comps}
-        dlo_out["verdict_where_dominant"] = {
-            c: all(r[c]["stable_where_dominant"] for r in dlo_out["joints"].values())
-            for c in comps}
-        result["dlos"][dlo] = dlo_out
     (ctx.out / "stability.json").write_text(json.dumps(result, indent=2, sort_keys=True) + "\n")
     with open(ctx.out / "nyquist.npz", "wb") as fh:
         np.savez(fh, **arrays)
@@ -198,3 +81,53 @@ def stability(ctx) -> None:
                  "pid_stable_all": all(x["PID"] for x in v.values()),
                  "as_run_stable_all": all(x["as_run"] for x in v.values()),
                  "k_max_rope_n_per_m": result["dlos"]["rope"]["k_max_n_per_m"]})
+
+
+def _read_dlo(ctx, dlo: str):
+    """A DLO's FT (and FVT) runs: its metadata, the compensators, the couplings at the sampled
+    configurations and a row per run; None when a run of a DLO other than the rope is damaged
+    and dlo.analysis.on_bad_run = "quarantine" (the rope's must read: 4.4.3 is about it)."""
+    import numpy as np
+
+    from stages.dlo.logs import read_joint_states, read_run
+    from stages.dlo.stability import compensators, fvt_linearisation_mismatch, run_couplings
+    from stages.logs.reader import LogError
+    from stages.robot.wam import kinematics
+
+    s = ctx.params.table("dlo.stability")
+    folder = ctx.input("dlo.record@post", "dlo/post")
+    tool = (0.0, 0.0, ctx.params["dlo.robot.sensor_length"] + ctx.params["dlo.robot.hand_length"])
+    ft_path = folder / f"ft-{dlo}.mcap"
+    try:
+        if not ft_path.exists():
+            raise MFMError(f"dlo.stability: {ft_path} is missing (the FT run with the "
+                           f"{dlo} gives the compensator gains and the configurations)")
+        paths = [ft_path] + [p for p in [folder / f"fvt-{dlo}.mcap"] if p.exists()]
+        logs = [(p, read_run(p), read_joint_states(p)) for p in paths]
+    except (LogError, MFMError) as exc:
+        if dlo == "rope" or ctx.params["dlo.analysis.on_bad_run"] != "quarantine":
+            raise
+        ctx.log.warning("dlo.stability: %s left out: %s", dlo, exc)
+        return None
+    meta = logs[0][1]["meta"]
+    gains, comps = compensators(meta)
+    configs, run_rows = [], []
+    for path, run, js in logs:
+        if run["meta"]["controller"] == "FVT":
+            why = fvt_linearisation_mismatch(run["meta"], gains["as_run"])
+            if why:
+                raise MFMError(f"dlo.stability: {path.name}: {why}")
+        k = np.clip(np.searchsorted(js["stamp"], run["stamp"]), 0, len(js["stamp"]) - 1)
+        if not np.array_equal(js["stamp"][k], run["stamp"]):
+            raise MFMError(f"dlo.stability: {path.name}: /wam/joint_states does not carry "
+                           f"a sample at every control step (expected equal stamps)")
+        try:
+            c, resid, n = run_couplings(js["position"][k], run["grasp_position"], run["force"],
+                                        run["t"], lambda q: kinematics(q, tool),
+                                        float(s["transient_s"]), int(s["configurations"]),
+                                        float(ctx.params["dlo.robot.dls_damping"]))
+        except ValueError as e:
+            raise MFMError(f"dlo.stability: {path.name}: {e}") from None
+        configs += c
+        run_rows.append({"run": path.stem, "task_fit_residual_m": resid, "configurations": n})
+    return meta, gains, comps, configs, run_rows

@@ -15,7 +15,7 @@ bulges.
 The response saturates (the layer cannot get thinner than zero, and a bulge is bounded by the
 fluid volume) and lags (the skin is viscoelastic).
 
-Frames. The sensor frame is the one of ../shared/facts/biotac.md: +x along the finger toward the
+Frames. The sensor frame is the one of docs/sources.md, BioTac: +x along the finger toward the
 tip, y lateral, z < 0 on the pad. At a contact angle phi between the finger axis and the contact
 surface, the contact normal (outward from the sensor) is n = (sin phi, 0, -cos phi) and the
 contact lies on the tip where the skin surface has that normal. Tangential quantities are 2-D
@@ -42,7 +42,8 @@ CONTACT_RADIUS_MM = 5.5  # Lin, Fishel and Loeb (ICRA 2013): contact points proj
 
 @dataclass
 class BioTacParams:
-    """Constants of the model; the defaults are calibrated to the sensor facts of biotac.md."""
+    """Constants of the model; the defaults are calibrated to the sensor facts of
+    docs/sources.md, BioTac."""
 
     # skin and fluid mechanics
     indent_mm_per_n: float = 1.0 / 3.0  # the skin's normal compliance: the testbed's fingertip
@@ -54,8 +55,8 @@ class BioTacParams:
     shear_force_scale_n: float = 2.0  # skin engagement grows with the normal load
     shift_carry: float = 0.35         # the pressed patch moves with the skin by this fraction
     # impedance response (counts): nearly proportional to the thinning until the skin bottoms
-    # out on the core, then flat (biotac.md 3: the counts fall 180-370 per N over 2-5 N while
-    # the largest change stays under about 1,500 counts up to 10.5 N)
+    # out on the core, then flat (docs/sources.md, BioTac 3: the counts fall 180-370 per N over
+    # 2-5 N while the largest change stays under about 1,500 counts up to 10.5 N)
     compress_max: float = 1500.0      # the change when the fluid layer is pressed out
     layer_mm: float = 1.5             # thinning at which the skin bottoms out on the core
     knee_power: float = 6.0           # how sharply it bottoms out (a larger power: a harder stop)
@@ -64,8 +65,8 @@ class BioTacParams:
     # viscoelastic lag: a fast part and a slow part with time constant tau
     fast_fraction: float = 0.7
     lag_tau_s: float = 0.08
-    # noise and drift (counts): rest noise is an AR(1) process at 100 Hz (biotac.md 3: std
-    # 5.0-5.9 counts, lag-1 autocorrelation 0.46-0.56)
+    # noise and drift (counts): rest noise is an AR(1) process at 100 Hz (docs/sources.md,
+    # BioTac 3: std 5.0-5.9 counts, lag-1 autocorrelation 0.46-0.56)
     noise_std: float = 5.5            # stationary standard deviation
     noise_lag1: float = 0.5           # correlation of one 10 ms sample with the next
     drift_std_per_s: float = 0.15
@@ -96,7 +97,8 @@ class SensorInstance:
 
     @classmethod
     def draw(cls, rng: np.random.Generator) -> SensorInstance:
-        """A new sensor: baselines of 2,000-3,300 counts (biotac.md 3), gains within 10 %."""
+        """A new sensor: baselines of 2,000-3,300 counts (docs/sources.md, BioTac 3), gains
+        within 10 %."""
         return cls(
             baseline=rng.uniform(2000.0, 3300.0, N_ELECTRODES),
             gain=rng.uniform(0.9, 1.1, N_ELECTRODES),
@@ -240,8 +242,8 @@ class BioTacModel:
         drift = self.drift + np.cumsum(steps, axis=0)
         self.drift = drift[-1]
         # raw counts fall as the impedance rises: a BioTac's electrodes rest at 2,000-3,300
-        # counts and drop toward a few hundred under load (biotac.md 3: raw values span about
-        # 260-3,470), so the impedance change is baseline - raw
+        # counts and drop toward a few hundred under load (docs/sources.md, BioTac 3: raw values
+        # span about 260-3,470), so the impedance change is baseline - raw
         e = s.baseline + drift - change + noise
         pdc = (s.pdc0 + p.fast_fraction * pdc_inst + (1 - p.fast_fraction) * slow_pdc
                + self.rng.normal(0.0, p.pdc_noise_std, n))

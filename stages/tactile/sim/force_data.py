@@ -1,9 +1,9 @@
 """A simulated force-estimation dataset and the ICRA 2019 network retrained on it.
 
 The original network was trained on real BioTac data (a BioTac pressed and sheared against a
-force/torque sensor, ../shared/facts/icra19-force-net.md). The "retrained" benchmark variant
-trains the same architecture here on our sensor model instead: the fingertip pressed onto and
-sheared along an instrumented surface, so the benchmark runs without the download and shows how
+force/torque sensor; docs/sources.md, the ICRA 2019 force network). The "retrained" benchmark
+variant trains the same architecture here on our sensor model instead: the fingertip pressed onto
+and sheared along an instrumented surface, so the benchmark runs without the download and shows how
 much the training data's distribution matters.
 
 Samples: contact angle uniform over the pad (0-60 degrees), contact point jitter, normal force

@@ -16,11 +16,11 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
-from datetime import datetime
 
 import numpy as np
 
 from pipeline import MFMError, stage
+from stages.logs.recording import package_version, start_ns
 
 TOPICS = {
     "/biotac/left": "mfm_msgs/msg/BioTac",
@@ -89,8 +89,7 @@ def record_trial(job: dict) -> dict:
 
 
 def _session_start_ns(start_iso: str, session: int) -> int:
-    start = datetime.fromisoformat(start_iso.replace("Z", "+00:00"))
-    return int(start.timestamp()) * 1_000_000_000 + session * 86_400 * 1_000_000_000
+    return start_ns(start_iso, session * 86_400)        # session k: + k days
 
 
 @stage("tactile.record", foreach=["ch2", "ch3"], recording=True,
@@ -147,7 +146,8 @@ def record(ctx) -> None:
             w.metadata("session", {
                 "protocol": P, "session": s + 1, "trials": len(trials),
                 "seed": ctx.seed(f"{P}-session-{s}"), "source": "simulation",
-                "simulator": f"pybullet {_version('pybullet')}", "biotac_model": MODEL_VERSION,
+                "simulator": f"pybullet {package_version('pybullet')}",
+                "biotac_model": MODEL_VERSION,
                 "contact_angle_deg": protocol.contact_angle_deg,
                 "ft_sensor": "simulated Nano17 under the left digit's face",
                 "wrench_rate_hz": rec["wrench_hz"], "joint_rate_hz": rec["joint_hz"],
@@ -193,12 +193,3 @@ def _stiffness_eigs(cfg) -> list[float]:
 
     tb = Testbed(cfg)
     return [round(float(v), 1) for v in np.linalg.eigvalsh(tb.cartesian_stiffness)]
-
-
-def _version(dist: str) -> str:
-    from importlib import metadata
-
-    try:
-        return metadata.version(dist)
-    except metadata.PackageNotFoundError:
-        return "unknown"

@@ -1,7 +1,7 @@
 """Fingertip skin in the contact plane: an elastic tangential spring with Coulomb stick/slip.
 
 PyBullet's friction direction is biased for sliding at arbitrary angles (the cone-friction
-pitfall of ../shared/facts/pybullet.md), so the solver carries only the normal contact and this
+pitfall of docs/sources.md, PyBullet), so the solver carries only the normal contact and this
 model carries everything tangential. The skin sticks to the object at an anchor point; the
 fingertip core moving away from it stretches the skin by ``shift = core - anchor`` and the skin
 pulls back with ``-k * shift - c * d(shift)/dt``. When the elastic force exceeds the static limit

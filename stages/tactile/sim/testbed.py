@@ -5,13 +5,13 @@ faces, on a low-friction slider along the grip axis (it centres the object and s
 force between the digits), a Nano17-class force/torque sensor under one face. The hand grips it
 with two BioTac-sized fingertips; the arm perturbs the gripper in the contact plane.
 
-Physics the solver is trusted with: rigid-body dynamics of the arm, the slider, soft normal
-contact of the fingertips (contact stiffness ~ the BioTac's skin and fluid). Physics done here
-instead: the skin's tangential spring and stick/slip (stages/tactile/sim/skin.py; the solver's
-friction direction is biased, pybullet.md), and the arm's joint servo: a joint-space impedance
-with the gains of the WAM's position controller, so the gripper's Cartesian compliance is the
-arm's own, K_x = (J K_q^-1 J^T)^-1, anisotropic and posture dependent. That compliance is why the
-actual perturbation direction, as the force/torque sensor sees it, differs from the commanded one.
+Physics the solver is trusted with: rigid-body dynamics of the arm, the slider, soft normal contact
+of the fingertips (contact stiffness ~ the BioTac's skin and fluid). Physics done here instead: the
+skin's tangential spring and stick/slip (stages/tactile/sim/skin.py; the solver's friction direction
+is biased; docs/sources.md, PyBullet), and the arm's joint servo: a joint-space impedance with the
+gains of the WAM's position controller, so the gripper's Cartesian compliance is the arm's own, K_x
+= (J K_q^-1 J^T)^-1, anisotropic and posture dependent. That compliance is why the actual
+perturbation direction, as the force/torque sensor sees it, differs from the commanded one.
 
 World frame: grip axis = y; the contact plane of the faces is x-z; the fingers point along +x.
 Force/torque sensor frame (the frame of the wrench log): x = distal along the face (world +x),
@@ -247,7 +247,9 @@ class Testbed:
         return q
 
     # -- one trial ----------------------------------------------------------------------------
-    def run_trial(self, spec: TrialSpec, sensors: tuple[SensorInstance, SensorInstance],
+    # kept whole: one trial's physics loop (grasp, baseline, perturbation, release) at 500
+    # Hz with the skin, the servo and the logging sharing per-step state
+    def run_trial(self, spec: TrialSpec, sensors: tuple[SensorInstance, SensorInstance],  # noqa: PLR0915
                   ft_bias: np.ndarray) -> TrialLog:
         """Grasp, hold a stable baseline, perturb along the commanded angle, release.
 

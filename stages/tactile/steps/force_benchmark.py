@@ -41,72 +41,13 @@ def force_benchmark(ctx) -> None:
         error_rate_at,
         error_rate_curves,
     )
-    from stages.tactile.force_net import (
-        CheckpointError,
-        build_model,
-        estimate_forces,
-        in_plane_angle,
-        read_checkpoint,
-    )
-    from stages.tactile.steps.io import load, read_table, write_table
-    from stages.tactile.trials import lacks
+    from stages.tactile.force_net import estimate_forces, in_plane_angle
+    from stages.tactile.steps.io import read_table, write_table
 
     P = ctx.item
     b = ctx.params.table("tactile.force_benchmark")
-    ckpt = ctx.deps[b["checkpoint"]]
-    source = "https://github.com/balakumar-s/biotac_force_net (tf_models/icra19/momentum/" \
-             "checkpoints, BSD licence)"
-    from safetensors.numpy import load_file
-
-    models = {"retrained": build_model(load_file(str(ctx.input(
-        "tactile.force_retrain", "models/retrained.safetensors"))))}
-    note = None
-    if (ckpt / "model.ckpt.index").exists():
-        try:
-            models = {"icra19": build_model(read_checkpoint(ckpt)), **models}
-        except CheckpointError as e:
-            raise MFMError(f"tactile.force_benchmark@{P}: {e}") from None
-    else:
-        # the param as written (workspace-relative by default), never the absolute path: an
-        # output must not depend on where the workspace lies
-        note = (f"no ICRA 2019 checkpoint in {b['checkpoint']}: only the retrained variant "
-                f"runs; get "
-                f"model.ckpt.index and model.ckpt.data-00000-of-00001 from {source}")
-        ctx.log.warning(note)
-    tr = ctx.input(f"tactile.trials@{P}")
-    rows = read_table(tr / "trials.parquet")
-    el, pdc, t_ns, trow = load(tr, "electrodes", "pdc", "time_ns", "trial_row")
-    idx = read_table(ctx.input(f"tactile.images@{P}", "index.parquet"))
-    sel = idx["sensor"] == 0
-    steps = int(idx["step"].max()) + 1
-    key = {(f, int(t)): i for i, (f, t) in enumerate(zip(rows["session_file"], rows["trial_id"],
-                                                         strict=True))}
-    starts = np.searchsorted(trow, np.arange(len(rows["trial_id"]) + 1))
-    n_tare = int(b["tare_frames"])
-    # the images' window: its last frame at the release or at the motion's end (tactile.images)
-    end_at = ("t_release" if ctx.params["tactile.images.window_end"] == "release"
-              else "t_perturbation_end")
-    # a session without PDC (absent_fields) holds zeros there: the network's PDC gate would
-    # zero every force, so its frames are not gated
-    no_pdc = set(lacks(rows, "pdc"))
-    tared, pdc_t, gated = [], [], []
-    trials = list(dict.fromkeys(zip(idx["session_file"][sel], idx["trial_id"][sel],
-                                    strict=True)))
-    for f, tid in trials:
-        r = key[(f, int(tid))]
-        a, z = starts[r], starts[r + 1]
-        tare = el[a:a + n_tare, 0].astype(np.float64).mean(axis=0)
-        tare_p = pdc[a:a + n_tare, 0].astype(np.float64).mean()
-        end = a + int(np.searchsorted(t_ns[a:z], rows[end_at][r], side="right"))
-        if end - a < steps:
-            raise MFMError(f"tactile.force_benchmark@{P}: {f} trial {tid}: fewer than {steps} "
-                           f"frames before the images' window ends ({end_at})")
-        tared.append(el[end - steps:end, 0] - tare)
-        pdc_t.append(pdc[end - steps:end, 0] - tare_p)
-        gated.append(np.full(steps, f not in no_pdc))
-    tared = np.concatenate(tared).astype(np.float32)
-    pdc_t = np.concatenate(pdc_t)
-    gated = np.concatenate(gated)
+    models, note = _models(ctx, P, b)
+    tared, pdc_t, gated, idx, sel, no_pdc = _test_frames(ctx, P, b)
     contact = math.radians(ctx.params[f"tactile.protocol.{P}.contact_angle_deg"])
     label = idx["label_angle"][sel]
     fold = idx["fold"][sel]
@@ -151,3 +92,76 @@ def force_benchmark(ctx) -> None:
     if note:
         metrics["note"] = note
     ctx.metrics(metrics)
+
+
+def _models(ctx, P: str, b: dict) -> tuple[dict, str | None]:
+    """The retrained network, and the pretrained one where its checkpoint is (else a note
+    that says where to get it)."""
+    from safetensors.numpy import load_file
+
+    from stages.tactile.force_net import CheckpointError, build_model, read_checkpoint
+
+    ckpt = ctx.deps[b["checkpoint"]]
+    source = "https://github.com/balakumar-s/biotac_force_net (tf_models/icra19/momentum/" \
+             "checkpoints, BSD licence)"
+    models = {"retrained": build_model(load_file(str(ctx.input(
+        "tactile.force_retrain", "models/retrained.safetensors"))))}
+    note = None
+    if (ckpt / "model.ckpt.index").exists():
+        try:
+            models = {"icra19": build_model(read_checkpoint(ckpt)), **models}
+        except CheckpointError as e:
+            raise MFMError(f"tactile.force_benchmark@{P}: {e}") from None
+    else:
+        # the param as written (workspace-relative by default), never the absolute path: an
+        # output must not depend on where the workspace lies
+        note = (f"no ICRA 2019 checkpoint in {b['checkpoint']}: only the retrained variant "
+                f"runs; get "
+                f"model.ckpt.index and model.ckpt.data-00000-of-00001 from {source}")
+        ctx.log.warning(note)
+    return models, note
+
+
+def _test_frames(ctx, P: str, b: dict) -> tuple:
+    """The first sensor's tared electrodes and PDC over each test trial's image window (the
+    images' frames), whether each frame is PDC-gated, and the images' index rows used."""
+    import numpy as np
+
+    from stages.tactile.steps.io import load, read_table
+    from stages.tactile.trials import lacks
+
+    tr = ctx.input(f"tactile.trials@{P}")
+    rows = read_table(tr / "trials.parquet")
+    el, pdc, t_ns, trow = load(tr, "electrodes", "pdc", "time_ns", "trial_row")
+    idx = read_table(ctx.input(f"tactile.images@{P}", "index.parquet"))
+    sel = idx["sensor"] == 0
+    steps = int(idx["step"].max()) + 1
+    key = {(f, int(t)): i for i, (f, t) in enumerate(zip(rows["session_file"], rows["trial_id"],
+                                                         strict=True))}
+    starts = np.searchsorted(trow, np.arange(len(rows["trial_id"]) + 1))
+    n_tare = int(b["tare_frames"])
+    # the images' window: its last frame at the release or at the motion's end (tactile.images)
+    end_at = ("t_release" if ctx.params["tactile.images.window_end"] == "release"
+              else "t_perturbation_end")
+    # a session without PDC (absent_fields) holds zeros there: the network's PDC gate would
+    # zero every force, so its frames are not gated
+    no_pdc = set(lacks(rows, "pdc"))
+    tared, pdc_t, gated = [], [], []
+    trials = list(dict.fromkeys(zip(idx["session_file"][sel], idx["trial_id"][sel],
+                                    strict=True)))
+    for f, tid in trials:
+        r = key[(f, int(tid))]
+        a, z = starts[r], starts[r + 1]
+        tare = el[a:a + n_tare, 0].astype(np.float64).mean(axis=0)
+        tare_p = pdc[a:a + n_tare, 0].astype(np.float64).mean()
+        end = a + int(np.searchsorted(t_ns[a:z], rows[end_at][r], side="right"))
+        if end - a < steps:
+            raise MFMError(f"tactile.force_benchmark@{P}: {f} trial {tid}: fewer than {steps} "
+                           f"frames before the images' window ends ({end_at})")
+        tared.append(el[end - steps:end, 0] - tare)
+        pdc_t.append(pdc[end - steps:end, 0] - tare_p)
+        gated.append(np.full(steps, f not in no_pdc))
+    tared = np.concatenate(tared).astype(np.float32)
+    pdc_t = np.concatenate(pdc_t)
+    gated = np.concatenate(gated)
+    return tared, pdc_t, gated, idx, sel, no_pdc

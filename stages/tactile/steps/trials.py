@@ -56,21 +56,7 @@ def check_sessions(folder, files: list, results: list[dict], expected: int,
         if d is None:
             continue
         problems += _protocol_problems(name, d.session_meta, protocol, contact_angle_deg)
-        ids = set()
-        m = SESSION_NAME.search(name)
-        if m:
-            ids.add(("file name", int(m.group(1))))
-        meta = d.session_meta.get("session")
-        if meta is not None:
-            try:
-                ids.add(("session metadata", int(meta)))
-            except ValueError:
-                problems.append(f"{name}: session metadata {meta!r} is not a number")
-        if len(d.event_sessions) > 1:
-            problems.append(f"{name}: its trial events name several sessions "
-                            f"({', '.join(map(str, d.event_sessions))}); expected one")
-        elif d.event_sessions:  # TrialEvent.session is 0-based (docs/raw-logs.md)
-            ids.add(("trial events (0-based + 1)", d.event_sessions[0] + 1))
+        ids = _session_numbers(name, d, problems)
         numbers = {n for _w, n in ids}
         if len(numbers) > 1:
             problems.append(f"{name}: the session number differs between "
@@ -95,6 +81,26 @@ def check_sessions(folder, files: list, results: list[dict], expected: int,
                             f"{expected} ({', '.join(by_session[n] for n in extra)})")
     if problems:
         raise MFMError(f"{folder}: " + "; ".join(problems))
+
+
+def _session_numbers(name: str, d, problems: list[str]) -> set[tuple[str, int]]:
+    """Where a session file says which session it is: its name, its metadata, its events."""
+    ids = set()
+    m = SESSION_NAME.search(name)
+    if m:
+        ids.add(("file name", int(m.group(1))))
+    meta = d.session_meta.get("session")
+    if meta is not None:
+        try:
+            ids.add(("session metadata", int(meta)))
+        except ValueError:
+            problems.append(f"{name}: session metadata {meta!r} is not a number")
+    if len(d.event_sessions) > 1:
+        problems.append(f"{name}: its trial events name several sessions "
+                        f"({', '.join(map(str, d.event_sessions))}); expected one")
+    elif d.event_sessions:  # TrialEvent.session is 0-based (docs/raw-logs.md)
+        ids.add(("trial events (0-based + 1)", d.event_sessions[0] + 1))
+    return ids
 
 
 def _protocol_problems(name: str, meta: dict, protocol: str | None,

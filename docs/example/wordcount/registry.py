@@ -1,0 +1,1 @@
+import wordcount.stages  # noqa: F401 - registers the stages
