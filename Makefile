@@ -9,7 +9,7 @@ TORCH  := torch==2.13.0
 RUNTIME_STAMP := $(VENV)/.mfm-runtime
 DEV_STAMP     := $(VENV)/.mfm-dev
 
-.PHONY: setup repro smoke test lint bench clean-venv
+.PHONY: setup repro smoke test test-fast lint bench clean-venv
 .DEFAULT_GOAL := test
 
 $(BIN)/python:
@@ -37,9 +37,17 @@ smoke: $(RUNTIME_STAMP)
 lint: $(DEV_STAMP)
 	$(BIN)/ruff check pipeline stages tests benchmarks
 
+# the suite over the cores (pytest-xdist); tests of one session workspace share a worker
+XDIST := -n auto --dist loadgroup
+
 test: $(DEV_STAMP)
 	$(BIN)/ruff check pipeline stages tests benchmarks
-	$(BIN)/python -m pytest $(PYTEST_ARGS)
+	$(BIN)/python -m pytest $(XDIST) $(PYTEST_ARGS)
+
+# the inner loop: everything but the end-to-end smoke pipeline and its tests
+test-fast: $(DEV_STAMP)
+	$(BIN)/ruff check pipeline stages tests benchmarks
+	$(BIN)/python -m pytest $(XDIST) -m "not smoke" $(PYTEST_ARGS)
 
 bench: $(DEV_STAMP)
 	$(BIN)/python benchmarks/run_all.py

@@ -1,5 +1,5 @@
-"""A pytest plugin for the bare-clone check (tests/test_bare_clone.py): keep only the tests that
-need what lies beside the checkout in ../shared, i.e. every test that requests the
+"""A pytest plugin for the bare-clone check (tests/engine/test_bare_clone.py): keep only the tests
+that need what lies beside the checkout in ../shared, i.e. every test that requests the
 ``checkpoint`` fixture (directly or through another fixture)."""
 
 

@@ -17,6 +17,23 @@ REPO = Path(__file__).resolve().parents[1]
 SHARED = Path(os.environ.get("MFM_SHARED") or REPO.parent / "shared")
 
 
+def pytest_configure(config):
+    config.addinivalue_line("markers", "smoke: uses the whole smoke pipeline (the session's "
+                                       "smoke workspace); `make test-fast` leaves these out")
+
+
+def pytest_collection_modifyitems(config, items):
+    """Tests sharing a session fixture that builds a workspace run on one xdist worker (each
+    worker would build its own): the smoke pipeline's, and the tiny ch3 recording's."""
+    for item in items:
+        names = getattr(item, "fixturenames", ())
+        if "smoke" in names:
+            item.add_marker(pytest.mark.smoke)
+            item.add_marker(pytest.mark.xdist_group("smoke"))
+        elif "tiny_ch3" in names:
+            item.add_marker(pytest.mark.xdist_group("tiny_ch3"))
+
+
 class Workspace:
     """A workspace folder with its own params.toml and toy stage package ``toy``."""
 
@@ -287,3 +304,57 @@ def rewrite_mcap(src: Path, dst: Path, edit, drop_topics: tuple[str, ...] = (),
         for topic, t, p in out:
             w.write(topic, t, p)
         w.finish()
+
+
+# -- shared by the fault tests of every package ----------------------------------------------------
+
+
+def sha(path: Path) -> str:
+    import hashlib
+
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def outputs_of(ws: Workspace, stage: str) -> dict[str, str]:
+    """{file: sha256} of a stage's current view (what a user reads)."""
+    view = ws.root / "artifacts" / stage
+    return {p.relative_to(view).as_posix(): sha(p) for p in sorted(view.rglob("*"))
+            if p.is_file()}
+
+
+def replace_raw(path: Path, data: bytes) -> bytes:
+    """Overwrite a raw log (recorded files are read-only) and return its old bytes."""
+    old = path.read_bytes()
+    os.chmod(path, 0o644)
+    path.write_bytes(data)
+    return old
+
+
+#: A recording stage and its reader (the engine's recording rules; used by several test files).
+RECORDING = """
+    from pathlib import Path
+    from pipeline import stage
+    from toy.common import bump
+
+    @stage("record", recording=True, params=["rec.n"], outputs=["sim/session.txt", "sim/more/"])
+    def record(ctx):
+        bump(ctx)
+        (ctx.out / "sim").mkdir()
+        (ctx.out / "sim" / "session.txt").write_text(f"recorded {ctx.params['rec.n']}")
+        (ctx.out / "sim" / "more").mkdir()
+        (ctx.out / "sim" / "more" / "a.txt").write_text("a")
+
+    @stage("use", inputs=["record"], outputs=["u.txt"])
+    def use(ctx):
+        bump(ctx)
+        (ctx.out / "u.txt").write_text(ctx.input("record", "sim/session.txt").read_text())
+"""
+
+
+def toy(root: Path) -> Workspace:
+    """A workspace with the toy pipeline (TOY) and its params."""
+    w = Workspace(root)
+    for rel, text in TOY.items():
+        w.write(rel, text)
+    w.params(TOY_PARAMS)
+    return w

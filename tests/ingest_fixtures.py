@@ -549,11 +549,12 @@ def drop_definition(bag: Path, msgtype: str) -> None:
 
 @dataclass
 class WartyPresses:
-    """One finger pressed by hand on a force sensor, as labs export it (tests/test_presses.py):
-    text tables with no header, no time column (100 Hz stated) and no PDC, the force in its own
-    file with the same rows, a separate no-contact recording; the fingertip never leaves the
-    sensor (one long contact, no rest before it). The reference is the network's force on the
-    truly tared frames, seen through ``rotation`` and ``sign`` plus the sensor's noise."""
+    """One finger pressed by hand on a force sensor, as labs export it
+    (tests/ingest/test_presses.py): text tables with no header, no time column (100 Hz stated)
+    and no PDC, the force in its own file with the same rows, a separate no-contact recording;
+    the fingertip never leaves the sensor (one long contact, no rest before it). The reference
+    is the network's force on the truly tared frames, seen through ``rotation`` and ``sign``
+    plus the sensor's noise."""
 
     electrodes: np.ndarray              # (n, 19) raw counts
     force: np.ndarray                   # (n, 3) as the sensor reports it

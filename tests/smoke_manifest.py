@@ -1,5 +1,5 @@
 """The smoke profile's output hashes per CPU kind (tests/smoke_manifest.json), and the check of a
-fresh smoke run against them (tests/test_smoke_pipeline.py).
+fresh smoke run against them (tests/report/test_smoke_pipeline.py).
 
 A CPU kind is the model name and the vector instruction sets the lock records (the engine's own
 ``lockfile.cpu_kind``). On a kind the manifest holds, every stage's outputs must be those bytes;

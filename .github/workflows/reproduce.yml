@@ -3,7 +3,7 @@
 # print the dry run's plan, run (restoring what the cache holds, computing the rest), gate on
 # `mfm status`, recompute chosen stages with `mfm verify`, share the run-cache and keep the
 # report. The steps themselves are .ci/reproduce, which the test suite runs against a smoke
-# workspace pushed to a local folder (tests/test_ci_workflow.py); actionlint checks this file.
+# workspace pushed to a local folder (tests/engine/test_ci_workflow.py); actionlint checks this file.
 name: reproduce
 
 on:

@@ -294,7 +294,8 @@ def build_model(weights: dict[str, np.ndarray]):
     [k1, k2, k3, in] is the TF kernel's own. No convolution and no reshuffle of activations
     remain (a 3-D convolution on CPU was most of a training step). The merge of the two
     branches needs no concatenation either: Conv_2's kernel splits into the rows of each branch.
-    Same function as the TensorFlow graph (the reference vectors, tests/test_force_net.py)."""
+    Same function as the TensorFlow graph (the reference vectors,
+    tests/tactile/test_force_net.py)."""
     import torch
     from torch import nn
 

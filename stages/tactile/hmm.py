@@ -6,8 +6,8 @@ M-step (A.14-A.17), the EM loop, and a streaming scorer for real time. Training 
 recursions in scaled probability space (one small matrix product per step, Rabiner's scaling
 constants give the likelihood), with the log-space recursions as the fallback for the one case
 scaling cannot represent (a frame that no reachable state explains within e^-745 of the best);
-both agree with hmmlearn (tests/test_hmm.py). On the paper profile's shape this fits 11x faster
-than hmmlearn's default (benchmarks/bench_hmm.py).
+both agree with hmmlearn (tests/tactile/test_hmm.py). On the paper profile's shape this fits
+11x faster than hmmlearn's default (benchmarks/bench_hmm.py).
 
 Two guards the dissertation's data need (docs/sources.md, Models and metrics): features are
 standardised (the log-likelihoods are still reported in the original units: the Jacobian of the

@@ -1,5 +1,5 @@
 """A two-stage example workspace (docs/engine.md, "Adding a stage"): count the words of a text
-file, then keep the most frequent ones. tests/test_docs_example.py runs it as written."""
+file, then keep the most frequent ones. tests/engine/test_docs_example.py runs it as written."""
 
 from pipeline import stage
 

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 LIBRARIES = ["stages/tactile", "stages/dlo", "stages/logs", "stages/robot"]
 FORBIDDEN = ("pybullet", "pipeline", "stages.tactile.sim", "stages.dlo.sim")
 

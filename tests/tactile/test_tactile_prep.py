@@ -75,7 +75,8 @@ def events_of(path):
 
 def read(path):
     """read_session returns the good trials and one error per bad trial; whether an error fails
-    the stage or quarantines its trial is tactile.trials' decision (tested in test_faults)."""
+    the stage or quarantines its trial is tactile.trials' decision (tested in
+    tests/tactile/test_session_faults.py)."""
     return read_session(path, Ingest(), Limits())
 
 

@@ -140,7 +140,7 @@ def test_recording_reports_the_compliance_spread(tiny):
     """The stage's direction-error metrics are those the quasi-static model of the arm's
     compliance and the skin's stick/slip predicts for the trials it recorded (their commanded
     angles, distances and grips from /trial/events; tests/quasistatic.py: the model and the
-    testbed agree to 3.5 deg per trial, tests/test_testbed.py)."""
+    testbed agree to 3.5 deg per trial, tests/tactile/test_testbed.py)."""
     pytest.importorskip("pybullet")
     import numpy as np
     from quasistatic import compliance_between_tips, predicted_angle_error

@@ -33,7 +33,7 @@ def test_a_bare_clone_skips_every_checkpoint_test_by_name(tmp_path):
 def test_checkpoint_tests_go_through_the_fixture():
     """The check above finds a test by its ``checkpoint`` fixture: a test reaching ../shared
     another way would escape it."""
-    for path in sorted((REPO / "tests").glob("*.py")):
+    for path in sorted((REPO / "tests").rglob("*.py")):
         if path.name in ("conftest.py", "test_bare_clone.py"):
             continue
         text = path.read_text()

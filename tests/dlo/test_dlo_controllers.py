@@ -215,7 +215,7 @@ def test_a_rope_too_short_for_the_turn_is_refused_by_name():
     from stages.dlo.sim.cleat_task import cleat_paths
     from stages.dlo.sim.testbed import Scene
 
-    params = tomllib.loads((Path(__file__).parents[1] / "params.toml").read_text())
+    params = tomllib.loads((Path(__file__).parents[2] / "params.toml").read_text())
     cleat = dict(params["dlo"]["cleat"])
     assert set(cleat_paths(Scene(kind="cleat"), cleat, 0.016)) == {"phase1", "phase3", "phase4"}
     cleat["rope_to_hand"] = 0.25

@@ -8,7 +8,7 @@ import signal
 import time
 
 import pytest
-from conftest import TOY, Workspace
+from conftest import RECORDING, TOY, Workspace
 
 from pipeline.runner import Engine
 from pipeline.workspace import Layout
@@ -395,24 +395,6 @@ def test_jobs_2_runs_independent_stages_concurrently(empty_ws, tmp_path):
 
 # --- recording stages ----------------------------------------------------------------------
 
-RECORDING = """
-    from pathlib import Path
-    from pipeline import stage
-    from toy.common import bump
-
-    @stage("record", recording=True, params=["rec.n"], outputs=["sim/session.txt", "sim/more/"])
-    def record(ctx):
-        bump(ctx)
-        (ctx.out / "sim").mkdir()
-        (ctx.out / "sim" / "session.txt").write_text(f"recorded {ctx.params['rec.n']}")
-        (ctx.out / "sim" / "more").mkdir()
-        (ctx.out / "sim" / "more" / "a.txt").write_text("a")
-
-    @stage("use", inputs=["record"], outputs=["u.txt"])
-    def use(ctx):
-        bump(ctx)
-        (ctx.out / "u.txt").write_text(ctx.input("record", "sim/session.txt").read_text())
-"""
 
 
 @pytest.fixture

@@ -17,9 +17,7 @@ import time
 from pathlib import Path
 
 import pytest
-from conftest import REPO, TOY_PARAMS, Workspace, project_workspace
-from test_engine import RECORDING
-from test_store import toy
+from conftest import RECORDING, REPO, TOY_PARAMS, Workspace, project_workspace, toy
 
 ALL = ["gen", "square@p", "square@q", "side", "total"]
 

@@ -7,18 +7,9 @@ import os
 import shutil
 from pathlib import Path
 
-from conftest import TOY, TOY_PARAMS, Workspace
-from test_engine import RECORDING
+from conftest import RECORDING, TOY_PARAMS, Workspace, toy
 
 ALL = ["gen", "square@p", "square@q", "total", "side"]
-
-
-def toy(root: Path) -> Workspace:
-    w = Workspace(root)
-    for rel, text in TOY.items():
-        w.write(rel, text)
-    w.params(TOY_PARAMS)
-    return w
 
 
 def objects(ws: Workspace) -> list[Path]:
