@@ -215,6 +215,19 @@ def lab_bags(tiny_ch3, tmp_path_factory):
     return d
 
 
+def require(module: str, reason: str | None = None):
+    """The module, or a skip that names it where it is not installed; under CI=true a missing
+    required import fails instead (CI installs every extra: a skip there would hide a break)."""
+    if os.environ.get("CI", "").lower() in ("1", "true", "yes"):
+        import importlib
+
+        try:
+            return importlib.import_module(module)
+        except ImportError as e:
+            pytest.fail(f"{module} is not installed, and CI must have it ({e})")
+    return pytest.importorskip(module, reason=reason)
+
+
 CHECKPOINT = SHARED / "reference" / "icra19"
 
 

@@ -6,6 +6,7 @@ import random
 
 import numpy as np
 import pytest
+from conftest import require
 
 from stages.dlo.sim.tasks import PostGeometry, post_testbed, run_post
 from stages.dlo.sim.testbed import DLO, RobotConfig, Scene
@@ -14,7 +15,7 @@ from stages.logs import cdr
 from stages.logs.reader import LogError, decode_tension_control
 from stages.logs.schemas import SCHEMAS
 
-pytest.importorskip("pybullet")
+require("pybullet")
 
 ROPE = DLO("rope", 0.032, 0.7, 150.2e6, 0.5, 20, 0.016, 0.0, False)
 LINE = DLO("fishing_line", 0.00033, 0.00008, 2.7e9, 0.25, 20, 0.0015, 0.005, True)
@@ -182,7 +183,7 @@ def test_ziegler_nichols_over_a_task_finds_the_smallest_ultimate_gain_along_it()
 
 def _ros2_codec(msgtype: str):
     """mcap-ros2-support's encoder and decoder of one of our schemas (the reference)."""
-    pytest.importorskip("mcap_ros2")
+    require("mcap_ros2")
     from mcap_ros2._dynamic import generate_dynamic, serialize_dynamic
 
     return (serialize_dynamic(msgtype, SCHEMAS[msgtype])[msgtype],

@@ -2,11 +2,11 @@
 
 import random
 
-import pytest
+from conftest import require
 
 from stages.robot.wam import JOINT_NAMES, LIMITS, dh_forward, wam_urdf
 
-pb = pytest.importorskip("pybullet")
+pb = require("pybullet")
 
 TOOL = ('<link name="tool_root"><inertial><mass value="0.01"/><inertia ixx="1e-6" iyy="1e-6" '
         'izz="1e-6" ixy="0" ixz="0" iyz="0"/></inertial></link>')

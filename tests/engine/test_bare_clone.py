@@ -40,3 +40,17 @@ def test_checkpoint_tests_go_through_the_fixture():
         calls = re.findall(r"^\s*(?:conftest\.)?require_checkpoint\(\)", text, re.M)
         assert path.name == "test_force_net.py" or not calls, path.name  # it tests the rule
         assert not re.search(r"\bSHARED\b", text), f"{path.name}: use the checkpoint fixture"
+
+
+def test_a_missing_required_import_skips_here_and_fails_in_ci(monkeypatch):
+    import pytest
+    from conftest import require
+
+    monkeypatch.setenv("CI", "true")
+    with pytest.raises(pytest.fail.Exception, match="no_such_module_mfm is not installed, and "
+                                                    "CI must have it"):
+        require("no_such_module_mfm")
+    monkeypatch.delenv("CI")
+    with pytest.raises(pytest.skip.Exception):
+        require("no_such_module_mfm")
+    assert require("json").dumps([1]) == "[1]"

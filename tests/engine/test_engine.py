@@ -170,7 +170,7 @@ def test_lock_records_params_hashes_and_environment(ws):
     lock = json.loads(raw)
     assert raw == json.dumps(lock, sort_keys=True, indent=1) + "\n"  # sorted keys
     e = lock["stages"]["gen"]
-    assert e["params"] == {"gen.n": 3, "seed": 0, "threads": 1}
+    assert e["params"] == {"gen.n": 3, "seed": 0, "threads": 1, "isa": "portable"}
     assert set(e["outputs"]) == {"x.txt", "metrics.json"}
     assert e["metrics"] == {"n": 3}
     assert e["wall_time_s"] >= 0 and e["peak_memory_mb"] > 0

@@ -1,6 +1,6 @@
 """ctx.map over local processes and over a Dask cluster."""
 
-import pytest
+from conftest import require
 
 MAP_STAGES = """
     from pipeline import stage
@@ -36,7 +36,7 @@ def test_map_serial_with_one_worker(empty_ws):
 
 
 def test_map_on_a_dask_local_cluster(empty_ws):
-    distributed = pytest.importorskip("distributed", reason="the dask extra is not installed")
+    distributed = require("distributed", reason="the dask extra is not installed")
     ws = empty_ws
     _setup(ws)
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, dashboard_address=None,

@@ -94,7 +94,7 @@ def test_parse_override_needs_equals():
 
 def test_declared_prefix_selects_table(path):
     p = load_params(path, "smoke")
-    assert p.select(["tactile.images"], "s") == {"seed": 3, "threads": 1,
+    assert p.select(["tactile.images"], "s") == {"seed": 3, "threads": 1, "isa": "portable",
                                                  "tactile.images.size": 8}
     with pytest.raises(MFMError, match="stage s declares params key 'tactile.imagez'.*closest "
                                        "known key: tactile.images.size"):

@@ -6,7 +6,7 @@ import signal
 import time
 
 import pytest
-from conftest import TOY, TOY_PARAMS, Workspace
+from conftest import TOY, TOY_PARAMS, Workspace, require
 
 SCORE = """
     import time
@@ -155,7 +155,7 @@ def test_a_killed_sweep_resumes_without_recomputing_finished_variants(sws):
 
 
 def test_the_same_sweep_on_a_dask_local_cluster_gives_the_same_results(sws):
-    distributed = pytest.importorskip("distributed")
+    distributed = require("distributed")
     sws.write("grid.toml", GRID)
     sws.mfm("sweep", "grid.toml", timeout=300)
     local = {r["variant"]: r["objective"] for r in _results(sws, "toy-grid")}

@@ -5,12 +5,13 @@ import random
 
 import numpy as np
 import pytest
+from conftest import require
 
 from stages.logs import cdr
 from stages.logs.reader import FAST, LAYOUTS, decode_fixed, decode_generic
 from stages.logs.schemas import SCHEMAS
 
-pytest.importorskip("mcap_ros2")
+require("mcap_ros2")
 
 
 def _message(schema: str, rnd: random.Random, frame: str) -> tuple[bytes, dict]:

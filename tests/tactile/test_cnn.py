@@ -4,8 +4,9 @@ import math
 
 import numpy as np
 import pytest
+from conftest import require
 
-torch = pytest.importorskip("torch")
+torch = require("torch")
 
 from stages.tactile.cnn import (  # noqa: E402
     TactileCNN,

@@ -5,11 +5,12 @@ import warnings
 
 import numpy as np
 import pytest
+from conftest import require
 
 from stages.tactile.hmm import GaussianHMM, StreamingScorer
 from stages.tactile.hmm_experiment import beta_rule, sectors
 
-hmmlearn = pytest.importorskip("hmmlearn.hmm")
+hmmlearn = require("hmmlearn.hmm")
 K, D = 3, 5
 
 

@@ -1,9 +1,9 @@
 """The streaming estimator: gated by fingerpad motion, context rule, replay of a session."""
 
 import numpy as np
-import pytest
+from conftest import require
 
-torch = pytest.importorskip("torch")
+torch = require("torch")
 
 
 def nets(tmp_path):

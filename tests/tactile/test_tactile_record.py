@@ -6,13 +6,13 @@ import math
 import random
 
 import pytest
-from conftest import TINY_CH3, project_workspace
+from conftest import TINY_CH3, project_workspace, require
 
 from stages.logs import cdr
 from stages.logs.mcap_io import RawLogWriter
 from stages.logs.schemas import SCHEMAS
 
-mcap_ros2 = pytest.importorskip("mcap_ros2")
+mcap_ros2 = require("mcap_ros2")
 
 
 def _reference_encoder(msgtype):
@@ -141,7 +141,7 @@ def test_recording_reports_the_compliance_spread(tiny):
     compliance and the skin's stick/slip predicts for the trials it recorded (their commanded
     angles, distances and grips from /trial/events; tests/quasistatic.py: the model and the
     testbed agree to 3.5 deg per trial, tests/tactile/test_testbed.py)."""
-    pytest.importorskip("pybullet")
+    require("pybullet")
     import numpy as np
     from quasistatic import compliance_between_tips, predicted_angle_error
 

@@ -4,8 +4,9 @@ import math
 
 import numpy as np
 import pytest
+from conftest import require
 
-pytest.importorskip("pybullet")
+require("pybullet")
 
 from quasistatic import compliance_between_tips, predicted_angle_error  # noqa: E402
 
