@@ -412,6 +412,14 @@ class Engine:
         (the run-cache, or data_raw/ for a recording) and record the run in the lock."""
         assert d.key is not None
         files = walk_files(tmp)
+        links = [f for f in files if os.path.islink(tmp / f)]
+        if links:
+            raise MFMError(f"stage {st.name} wrote symbolic link(s) "
+                           + ", ".join(f"{f} -> {os.readlink(tmp / f)}" for f in links[:5])
+                           + ": outputs must be files (a link's target is not in the run-cache)")
+        if METRICS_FILE in files and not result.get("metrics"):
+            raise MFMError(f"stage {st.name} wrote {METRICS_FILE} itself; the engine writes it "
+                           f"from ctx.metrics (a reserved name)")
         allowed = [*st.outputs, METRICS_FILE]
         extra = [f for f in files if not declared_match(f, allowed)]
         missing = [o for o in st.outputs if not (

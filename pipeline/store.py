@@ -190,7 +190,13 @@ def _put_json(dst: Path, doc: Any) -> None:
 def push(layout: Layout, remote: str | Path) -> Summary:
     """Copy the referenced entries, the raw logs they came from, and the missing objects."""
     rem = _remote(remote)
-    rem.mkdir(parents=True, exist_ok=True)
+    if rem.exists() and not rem.is_dir():
+        raise MFMError(f"push: {rem} is a file, not a folder (a remote is a directory: a lab's "
+                       f"share, a CI cache folder)")
+    try:
+        rem.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise MFMError(f"push: cannot create the remote {rem}: {e.strerror}") from None
     keys, raw = referenced(layout)
     out = Summary()
     checked: set[str] = set()           # objects whose remote copy was hashed in this push

@@ -502,3 +502,42 @@ def test_verify_says_identical_equivalent_or_differs(tmp_path):
     # a tampered output (a file with no tolerance) differs, however small the jitter
     r = ws.mfm("verify", check=False, env={"TOY_JITTER": "1e-6", "TOY_TAMPER": "!"})
     assert r.returncode == 1 and "w.txt" in r.stdout and "no tolerance declared" in r.stdout
+
+
+# -- a stage that writes what the engine cannot keep ------------------------------------------
+
+
+@pytest.mark.parametrize("body, expect", [
+    ('(ctx.out / "o.txt").symlink_to("/etc/hostname")',
+     "stage s wrote symbolic link(s) o.txt -> /etc/hostname"),
+    ('(ctx.out / "o.txt").write_text("1"); (ctx.out / "metrics.json").write_text("{}")',
+     "stage s wrote metrics.json itself; the engine writes it from ctx.metrics"),
+])
+def test_a_stage_writing_a_link_or_its_own_metrics_is_refused(empty_ws, body, expect):
+    empty_ws.write("toy/s.py", f"""
+        from pipeline import stage
+
+        @stage("s", outputs=["o.txt"])
+        def s(ctx):
+            {body}
+    """)
+    empty_ws.write("toy/registry.py", "import toy.s  # noqa\n")
+    empty_ws.params("seed = 0\n")
+    r = empty_ws.mfm("run", check=False)
+    assert r.returncode != 0 and expect in r.stderr + r.stdout, r.stderr
+    assert "Traceback" not in r.stderr
+    cache = empty_ws.root / "artifacts" / "cache"
+    assert not cache.exists() or not list(cache.glob("*.json"))     # nothing entered the cache
+    assert not (empty_ws.root / "artifacts" / "s").exists()
+
+
+def test_push_to_a_file_names_it_and_sends_nothing(tmp_path):
+    ws = toy(tmp_path / "ws")
+    ws.mfm("run")
+    target = tmp_path / "share"
+    target.write_text("a file a user typed by mistake\n")
+    r = ws.mfm("push", str(target), check=False)
+    assert r.returncode == 2 and f"push: {target} is a file, not a folder" in r.stderr
+    assert target.read_text() == "a file a user typed by mistake\n"
+    r = ws.mfm("push", str(target / "sub"), check=False)       # below a file: cannot create
+    assert r.returncode == 2 and "push: cannot create the remote" in r.stderr
