@@ -10,6 +10,7 @@ import stages.dlo.steps.analysis  # noqa: F401
 import stages.dlo.steps.gain_trial  # noqa: F401
 import stages.dlo.steps.stability  # noqa: F401
 import stages.report.build  # noqa: F401
+import stages.tactile.sim.press_record  # noqa: F401
 import stages.tactile.sim.record  # noqa: F401
 import stages.tactile.steps.baseline  # noqa: F401
 import stages.tactile.steps.cnn  # noqa: F401

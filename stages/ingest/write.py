@@ -535,8 +535,11 @@ def plausibility(rec: Recording, contacts: list[Contact], fingers: list[str],
     return out
 
 
-def write_presses(rec: Recording, m: Mapping, path: Path) -> dict:
-    """A press recording: every BioTac, the F/T sensor and the contacts found."""
+def write_presses(rec: Recording, m: Mapping, path: Path,
+                  made_by: tuple[str, dict] | None = None) -> dict:
+    """A press recording: every BioTac, the F/T sensor and the contacts found. ``made_by``
+    (record name, record) replaces the ``ingest`` provenance record for a recording that was
+    not read from a lab's files (the simulated presses of ``tactile.record_presses``)."""
     from stages.logs import cdr
 
     seg = segment_presses(rec, m)
@@ -566,8 +569,9 @@ def write_presses(rec: Recording, m: Mapping, path: Path) -> dict:
         "min_contact_s": tr.min_contact_s, "tare_s": tr.tare_s, "guard_s": tr.guard_s,
         "force_level": seg.level_name,
         "absent_fields": absent_fields(rec),
-        "no_contact_recordings": json.dumps(sorted(rec.baselines))},
-        "ingest": provenance(rec, m)}
+        "no_contact_recordings": json.dumps(sorted(rec.baselines))}}
+    name, record = made_by or ("ingest", provenance(rec, m))
+    meta[name] = record
     if tr.rest_s is not None:   # the reference is written in the sensor's frame, sign applied
         meta["presses"]["force_rest_level_n"] = json.dumps(
             np.round(in_ft_frame_vec(seg.level, m), 9).tolist())

@@ -1,5 +1,5 @@
-"""Sections beside the chapters: a lab's real presses (only when there are any) and the
-simulators' own checks."""
+"""Sections beside the chapters: presses against a force/torque reference (simulated, and a
+lab's when there are any) and the simulators' own checks."""
 
 from __future__ import annotations
 
@@ -14,29 +14,103 @@ from stages.report.model import (
 )
 
 
+def _real_range(r: tuple[float, float]) -> str:
+    lo, hi = r
+    if lo == -float("inf"):
+        return f"at most {hi:g}"
+    return f"about {lo:g}" if lo == hi else f"{lo:g} to {hi:g}"
+
+
+def sensor_table(sims: list[dict], labs: list[dict]) -> Table:
+    """Every figure of docs/sources.md, BioTac 3 on the simulated fingers (and a lab's), beside
+    the real fingers' and whether each simulated finger lies within x1.5 of them."""
+    from stages.tactile.sensor_stats import FACTOR, LABELS, REAL, within
+
+    cols = [(f"sim {f}", r["fingers"][f]["sensor"]) for r in sims for f in r["fingers"]]
+    cols += [(f"{r['file']} {f}", r["fingers"][f]["sensor"]) for r in labs
+             for f in r["fingers"]]
+    n_sim = sum(len(r["fingers"]) for r in sims)
+    t = Table("presses_sensor", "The BioTac's figures on calibration presses: the real fingers "
+              "(docs/sources.md, BioTac 3), the simulated ones (tactile.record_presses)"
+              + (" and the lab's" if labs else "") + f"; 'within' = every simulated finger "
+              f"inside x{FACTOR:g} of the real range",
+              ["figure", "real fingers", *[c for c, _ in cols], "within"])
+    for k, label in LABELS.items():
+        vals = [s.get(k) for _, s in cols]
+        ok = all(v is not None and within(v, REAL[k]) for v in vals[:n_sim])
+        t.add(label, _real_range(REAL[k]),
+              *[fmt(v, 2 if abs(v or 0) < 10 else 0) for v in vals], "yes" if ok else "no")
+    t.add("frames used (on the tip, by Lin's contact point)", "mostly on the pad",
+          *[f"{s['frames']} ({fmt(s['tip_fraction'], 2, pct=True)})" for _, s in cols], "")
+    return t
+
+
+def network_table(rep: Report, sims: list[dict]) -> Table:
+    """The pretrained network on the simulated presses, overall and by where they landed,
+    beside its figures on real presses."""
+    from stages.tactile.sensor_stats import REAL_NETWORK
+
+    t = Table("presses_network", "The pretrained ICRA 2019 network on the simulated presses "
+              "(median 3-D direction error on the test half, degrees; the fitting half's mean "
+              "direction as the baseline), beside real presses "
+              "(docs/sources.md, BioTac 3)",
+              ["finger", "sign used", "frames test", "median", "pad", "tip", "mean direction",
+               "|F| ratio", "|F| ratio pad / tip"])
+    t.add("real fingers", "-", "-", _real_range(REAL_NETWORK["median_deg"]), "-", "-",
+          _real_range(REAL_NETWORK["baseline_median_deg"]), "-", "-")
+    numbers = rep.numbers.setdefault("presses_simulated", {})
+    for rec in sims:
+        for finger, r in rec["fingers"].items():
+            numbers[finger] = {k: v for k, v in r.items() if k not in ("conventions", "tares")}
+            if "median_deg" not in r:
+                t.add(finger, "-", str(r.get("frames_test", 0)), r.get("note", "-"), "-", "-",
+                      "-", "-", "-")
+                continue
+            site = r.get("by_site", {})
+            pad, tip = site.get("pad", {}), site.get("tip", {})
+            t.add(finger, r["sign_used"], str(r["frames_test"]), fmt(r["median_deg"], 1),
+                  fmt(pad.get("median_deg"), 1) + f" ({pad.get('frames', 0)})",
+                  fmt(tip.get("median_deg"), 1) + f" ({tip.get('frames', 0)})",
+                  fmt(r["baseline_mean_direction_median_deg"], 1),
+                  fmt(r["magnitude_ratio_median"], 2),
+                  f"{fmt(pad.get('magnitude_ratio_median'), 2)} / "
+                  f"{fmt(tip.get('magnitude_ratio_median'), 2)}")
+    return t
+
+
 def presses(ctx, rep: Report) -> None:
-    """A lab's real presses (mfm ingest): only when there are any."""
+    """Presses against a force/torque reference: the simulated ones always, a lab's when it
+    ingested any (mfm ingest)."""
     res = read_json(ctx.input("tactile.presses", "results.json"))
-    if not res["recordings"] and "note" not in res:
-        return
-    body = rep.section("Real presses: the ICRA 2019 network against a force/torque reference")
-    body.append(("text", "Each press recording ingested from a lab (docs/ingest.md): every frame "
-                 "of a contact tared by the no-contact window before it where the evidence says "
-                 "it is one, else by the finger's no-contact recording and the sensor's rest "
-                 "(its own zero unless a rest was stated); the rotation between the reference "
-                 "sensor's frame and the BioTac's fitted on one half of the frames (every other "
-                 "contact, or the first half in time when the contacts are few) and the errors "
-                 "measured on the other, for both sign conventions of the reference; the "
-                 "convention used is the better fit by a margin. Beside the network, the fitting "
-                 "half's mean direction for every test frame (the simplest baseline)."))
+    sims, labs = res.get("simulated", []), res["recordings"]
+    body = rep.section("Presses against a force/torque reference: the simulated BioTac beside "
+                       "real ones")
+    body.append(("text", "Calibration presses as a lab makes them: each finger pressed by hand "
+                 "onto a plate on a force/torque sensor, mostly over the pad, with some shear in "
+                 "every direction, held and released, with a separate no-contact recording "
+                 "(tactile.record_presses, docs/biotac-model.md), and any press recording a lab "
+                 "ingested (docs/ingest.md). Every one is read by the same rule: each contact "
+                 "tared by the no-contact window before it where the evidence says it is one, "
+                 "else by the finger's no-contact recording and the sensor's rest; the rotation "
+                 "between the reference sensor's frame and the BioTac's fitted on one half of "
+                 "the frames (every other contact, or the first half in time when the contacts "
+                 "are few) and the errors measured on the other, for both sign conventions of "
+                 "the reference, the convention used being the better fit by a margin. Beside "
+                 "the network, the fitting half's mean direction for every test frame (the "
+                 "simplest baseline)."))
     if "note" in res:
         body.append(("text", res["note"]))
+    body.append(("table", sensor_table(sims, labs)))
+    rep.numbers["presses_sensor"] = {
+        f"sim {f}": r["fingers"][f]["sensor"] for r in sims for f in r["fingers"]}
+    if sims and any("median_deg" in x for r in sims for x in r["fingers"].values()):
+        body.append(("table", network_table(rep, sims)))
     numbers = rep.numbers.setdefault("presses", {})
-    for rec in res["recordings"]:
+    for rec in labs:
         t = Table(f"presses_{rec['file'].removesuffix('.mcap')}",
-                  f"{rec['file']} ({rec['source']}; {rec['contacts']} contacts; the mapping "
-                  f"states the reference's sign as '{rec['ft_sign_stated']}'; absent fields: "
-                  f"{rec.get('absent_fields', 'none')})",
+                  f"A lab's presses: {rec['file']} ({rec['source']}; {rec['contacts']} contacts; "
+                  f"the mapping states the reference's sign as '{rec['ft_sign_stated']}'; "
+                  f"absent fields: {rec.get('absent_fields', 'none')})",
                   ["finger", "sign", "contacts fit / test", "frames test",
                    "median error (deg)", "90th pct (deg)", "mean direction, median (deg)",
                    "|F| ratio, median", "fit median (deg)"])

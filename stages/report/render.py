@@ -40,7 +40,8 @@ def markdown(title: str, rep, prov: dict) -> str:
         for kind, *rest in body:
             if kind == "table":
                 t = rest[0]
-                lines += [f"**{t.caption}**", "", "| " + " | ".join(t.columns) + " |",
+                lines += [f"**{t.caption}**", "",
+                          "| " + " | ".join(_md(c) for c in t.columns) + " |",
                           "|" + "---|" * len(t.columns)]
                 lines += ["| " + " | ".join(_md(c) for c in row) + " |" for row in t.rows]
                 lines.append("")

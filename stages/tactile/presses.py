@@ -131,7 +131,39 @@ def read_presses(path: str | Path) -> PressLog:
                 and "no_contact_end" in c else None)
         contacts.append({"id": cid, "finger": c["finger"], "start": c["contact_start"],
                          "end": c["contact_end"], "tare": tare})
-    return PressLog(path, fingers, frames, nc, w["time"], w["wrench"], contacts, meta)
+    log = PressLog(path, fingers, frames, nc, w["time"], w["wrench"], contacts, meta)
+    check_metadata(log)
+    return log
+
+
+def _stated_rate(log: PressLog, key: str, t: np.ndarray, topic: str) -> None:
+    stated = log.meta.get(key)
+    if stated in (None, "", "nan") or len(t) < 3:
+        return
+    rate = 1e9 / float(np.median(np.diff(t)))
+    if abs(rate / float(stated) - 1.0) > 0.05:
+        raise LogError(log.path, f"its stamps come at {rate:.1f} Hz (median spacing), but the "
+                                 f"recording's metadata says {key} = {float(stated):g}: the "
+                                 f"file contradicts itself (edited, or another file's "
+                                 f"metadata?)", topic=topic)
+
+
+def check_metadata(log: PressLog) -> None:
+    """What a press recording's metadata states, held against its data: the BioTac and wrench
+    rates against their stamps, the contact count against the events, and the fields said
+    absent against the values (an absent field is written as 0)."""
+    for f in log.fingers:
+        _stated_rate(log, "biotac_rate_hz", log.frames[f]["time"], f"/biotac/{f}")
+    _stated_rate(log, "wrench_rate_hz", log.wrench_t, WRENCH)
+    stated = log.meta.get("contacts")
+    if stated not in (None, "") and int(stated) != len(log.contacts):
+        raise LogError(log.path, f"its metadata says {int(stated)} contacts, but its contact "
+                                 f"events hold {len(log.contacts)}", topic=EVENTS)
+    if "pdc" in log.absent:
+        for f in log.fingers:
+            if np.any(log.frames[f]["pdc"] != 0):
+                raise LogError(log.path, "its metadata says the PDC is absent, but the frames "
+                                         "hold PDC values", topic=f"/biotac/{f}")
 
 
 def fit_rotation(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -314,13 +346,14 @@ def split_halves(contact: np.ndarray, min_contacts: int) -> tuple[np.ndarray, st
                  f"{len(ids)} contact{'s' if len(ids) != 1 else ''}, fewer than {min_contacts})")
 
 
-def evaluate(force: np.ndarray, reference: np.ndarray, contact: np.ndarray, *,
+def evaluate(force: np.ndarray, reference: np.ndarray, contact: np.ndarray, *,  # noqa: C901
              min_contacts: int = 4, sign_margin_deg: float = 5.0,
-             sign_stated: str = "applied") -> dict:
+             sign_stated: str = "applied", tip: np.ndarray | None = None) -> dict:
     """Both sign conventions fitted on the fitting half (``split_halves``) and tested on the
     other; the convention used is the better fit by ``sign_margin_deg``, else the stated one
     ("as_recorded": the reference as the mapping's sign made it); the network beside the fitting
-    half's mean direction."""
+    half's mean direction. With ``tip`` (a mask: the frames whose contact is on the tip), the
+    test frames' errors on the pad and on the tip too."""
     fit, split = split_halves(contact, min_contacts)
     test = ~fit
     out = {"split": split, "contacts_fit": int(len(np.unique(contact[fit]))),
@@ -350,6 +383,14 @@ def evaluate(force: np.ndarray, reference: np.ndarray, contact: np.ndarray, *,
             "baseline_mean_direction_median_deg": float(np.median(base)),
             "magnitude_ratio_median": float(np.median(ratio)),
         }
+        if tip is not None:
+            conv[name]["by_site"] = {
+                site: {"frames": int(k.sum()),
+                       "median_deg": float(np.median(err[k])) if k.any() else None,
+                       "baseline_mean_direction_median_deg":
+                           float(np.median(base[k])) if k.any() else None,
+                       "magnitude_ratio_median": float(np.median(ratio[k])) if k.any() else None}
+                for site, k in (("pad", ~tip[test]), ("tip", tip[test]))}
     out["conventions"] = conv
     better = min(conv, key=lambda k: conv[k]["fit_median_deg"])
     other = "flipped" if better == "as_recorded" else "as_recorded"
@@ -372,8 +413,9 @@ def evaluate(force: np.ndarray, reference: np.ndarray, contact: np.ndarray, *,
             f"({stated_flip}) fits the network {margin:.1f} deg better on the fitting half: "
             f"the results use {stated_flip!r}; check the driver's convention")
     for k in ("median_deg", "p90_deg", "baseline_mean_direction_median_deg",
-              "magnitude_ratio_median"):
-        out[k] = conv[out["used"]][k]
+              "magnitude_ratio_median", "by_site"):
+        if k in conv[out["used"]]:
+            out[k] = conv[out["used"]][k]
     return out
 
 
@@ -414,7 +456,34 @@ def evaluate_finger(log: PressLog, finger: str, estimate, *, min_force_n: float,
     force = estimate(fr.electrodes, fr.pdc).astype(float)
     res.update(evaluate(force, fr.reference, fr.contact, min_contacts=min_contacts,
                         sign_margin_deg=sign_margin_deg,
-                        sign_stated=log.meta.get("ft_sign", "applied")))
+                        sign_stated=log.meta.get("ft_sign", "applied"),
+                        tip=on_tip(fr.electrodes)))
     res["notes"] = notes + res.pop("notes", [])
     res["warnings"] = warnings
     return res
+
+
+def on_tip(tared: np.ndarray) -> np.ndarray:
+    """The frames whose contact lies on the tip (x > 0) by Lin's contact point (docs/sources.md,
+    BioTac 4); the others are on the pad (the cylinder)."""
+    from stages.tactile.force_net import contact_point
+
+    return contact_point(tared)[:, 0] > 0 if len(tared) else np.zeros(0, bool)
+
+
+def sensor_figures(log: PressLog, finger: str, *, min_force_n: float, pdc_gate: float) -> dict:
+    """The finger's figures of docs/sources.md, BioTac 3 (stages/tactile/sensor_stats.py) on
+    its usable contact frames (tared and gated as the network's are), with the share of those
+    frames on the tip; a figure the recording cannot give is None."""
+    from stages.tactile.sensor_stats import finger_statistics
+
+    fr = contact_frames(log, finger, min_force_n, pdc_gate)
+    nc = log.no_contact.get(finger)
+    stats = finger_statistics(log.frames[finger]["electrodes"],
+                              None if nc is None else nc["electrodes"], fr.electrodes,
+                              fr.reference, fr.contact)
+    out = {k: (float(v) if np.isfinite(v) else None) for k, v in stats.items()}
+    tip = on_tip(fr.electrodes)
+    out["frames"] = len(tip)
+    out["tip_fraction"] = float(tip.mean()) if len(tip) else None
+    return out

@@ -165,8 +165,10 @@ def test_ros2_presses_through_the_press_stage(press_data, tmp_path, storage):
     # the report's section: one row per finger and sign convention, the better one marked
     rep = report_of(ws.out("tactile.presses", "results.json"))
     ((title, body),) = rep.sections
-    assert title.startswith("Real presses")
-    (t,) = [x[1] for x in body if x[0] == "table"]
+    assert title.startswith("Presses against a force/torque reference")
+    tables = {x[1].key: x[1] for x in body if x[0] == "table"}
+    assert "presses_sensor" in tables                # the simulated presses are always there
+    t = tables[f"presses_presses_{storage}"]
     used = "flipped (used, better fit)"    # the mapping states "applied", the data say reaction
     assert [(r[0], r[1]) for r in t.rows] == [("ff", "as recorded"), ("ff", used),
                                               ("th", "as recorded"), ("th", used)]

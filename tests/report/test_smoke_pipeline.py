@@ -40,7 +40,8 @@ def test_smoke_pipeline_runs_and_verifies_in_a_copy_elsewhere(smoke, tmp_path):
     expected = {"tactile.record@ch2", "tactile.record@ch3", "tactile.hmm@ch2",
                 "tactile.evaluate@ch3", "tactile.linear@ch3", "tactile.force_benchmark@ch3",
                 "dlo.record@post",
-                "dlo.record@cleat", "dlo.analysis", "dlo.stability", "tactile.presses", "report"}
+                "dlo.record@cleat", "dlo.analysis", "dlo.stability", "tactile.record_presses",
+                "tactile.presses", "report"}
     assert expected <= set(lock["stages"])
     bench = lock["stages"]["tactile.force_benchmark@ch3"]["metrics"]
     assert bench["pretrained"] == ("used" if (CHECKPOINT / "model.ckpt.index").exists()
@@ -77,8 +78,14 @@ def test_report_every_cell_has_a_value_and_every_figure_decodes(smoke):
     numbers = json.loads((rep / "numbers.json").read_text())
     assert {"ch2", "ch3", "table_3_1", "table_3_2", "table_4_1", "stability",
             "provenance"} <= set(numbers)
-    # no press recordings in the smoke workspace: the report says nothing of them
-    assert "presses" not in numbers and "Real presses" not in md
+    # no lab press recordings in the smoke workspace, the simulated presses always: the
+    # sensor's figures beside the real fingers', and the network where the checkpoint is
+    assert "presses" not in numbers and "A lab's presses" not in md
+    assert "Presses against a force/torque reference" in md and "| rest noise, std (counts) |" \
+        in md
+    assert set(numbers["presses_sensor"]) == {"sim index", "sim middle", "sim thumb"}
+    if (CHECKPOINT / "model.ckpt.index").exists():
+        assert set(numbers["presses_simulated"]) == {"index", "middle", "thumb"}
 
 
 def test_report_html_loads_in_headless_chromium(smoke):

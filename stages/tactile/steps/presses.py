@@ -1,12 +1,15 @@
-"""``tactile.presses``: the ICRA 2019 network on a lab's real presses (docs/ingest.md).
+"""``tactile.presses``: the ICRA 2019 network on presses against a force/torque reference.
 
-For every press recording in ``tactile.presses.folder`` (written by ``mfm ingest``) and every
-finger in it: the pretrained network's 3-D force on each usable frame against the reference
-sensor's, after the rotation between the two frames fitted on one half and tested on the
-other, with every decision the data forced said in the result (the tare of each contact, the
-gate, the split, the sign convention; stages/tactile/presses.py). Without press recordings the
-stage writes an empty result and the report says nothing of it; without the checkpoint it says
-so and evaluates nothing.
+Two kinds of press recording, read by one rule (stages/tactile/presses.py): the simulated
+calibration presses of ``tactile.record_presses`` (always; data_raw/tactile/presses-sim/) and a
+lab's own, ingested by ``mfm ingest`` into ``tactile.presses.folder`` (docs/ingest.md; none is
+fine). For every recording and finger: the pretrained network's 3-D force on each usable frame
+against the reference sensor's, after the rotation between the two frames fitted on one half and
+tested on the other, with every decision the data forced said in the result (the tare of each
+contact, the gate, the split, the sign convention), the error on the frames that land on the
+pad and on the tip (Lin's contact point), and the sensor's own figures of docs/sources.md,
+BioTac 3 (stages/tactile/sensor_stats.py) beside the real fingers'. Without the checkpoint the
+network is not evaluated (said), the sensor's figures still are.
 """
 
 from __future__ import annotations
@@ -33,59 +36,74 @@ def finger_metrics(rec: dict) -> dict:
     return out
 
 
-@stage("tactile.presses", params=["tactile.presses", "tactile.force_benchmark.checkpoint"],
+def evaluate_recording(path, model, p: dict, log_to) -> dict:
+    """One press recording: every finger's network errors (when ``model``) and figures."""
+    from stages.logs.reader import LogError
+    from stages.tactile.force_net import estimate_forces
+    from stages.tactile.presses import evaluate_finger, read_presses, sensor_figures
+
+    try:
+        log = read_presses(path)
+    except LogError as e:
+        raise MFMError(f"tactile.presses: {e}") from None
+    rec = {"file": path.name, "source": log.meta.get("source", ""),
+           "ft_sign_stated": log.meta.get("ft_sign", ""), "contacts": len(log.contacts),
+           "absent_fields": log.meta.get("absent_fields", "none"),
+           "force_level": log.rest_level[1], "fingers": {}}
+    kw = dict(min_force_n=p["min_force_n"], pdc_gate=p["pdc_gate"])
+    for finger in log.fingers:
+        if model is not None:
+            res = evaluate_finger(
+                log, finger, lambda e, _pdc, net=model: estimate_forces(net, e.astype("float32")),
+                min_contacts=p["min_contacts"], sign_margin_deg=p["sign_margin_deg"], **kw)
+        else:
+            res = {"note": "not evaluated: no ICRA 2019 checkpoint", "warnings": []}
+        res["sensor"] = sensor_figures(log, finger, **kw)
+        rec["fingers"][finger] = res
+        for w in res["warnings"]:
+            log_to.warning("%s %s", path.name, w)
+        log_to.info("%s %s: %s", path.name, finger,
+                    {k: v for k, v in res.items() if k not in ("conventions", "tares", "sensor")})
+    return rec
+
+
+@stage("tactile.presses", inputs=["tactile.record_presses"],
+       params=["tactile.presses", "tactile.force_benchmark.checkpoint"],
        deps=["param:tactile.presses.folder", "param:tactile.force_benchmark.checkpoint"],
        outputs=["results.json"])
 def presses(ctx) -> None:
-    """Evaluate the pretrained force network on every ingested press recording."""
+    """Evaluate the pretrained force network on the simulated and every ingested press
+    recording; the sensor's figures of each finger."""
     import json
 
-    from stages.logs.reader import LogError
-    from stages.tactile.force_net import (
-        CheckpointError,
-        build_model,
-        estimate_forces,
-        read_checkpoint,
-    )
-    from stages.tactile.presses import evaluate_finger, read_presses
+    from stages.tactile.force_net import CheckpointError, build_model, read_checkpoint
 
     p = ctx.params.table("tactile.presses")
     folder = ctx.deps[p["folder"]]
-    files = sorted(folder.glob("*.mcap")) if folder.is_dir() else []
-    result: dict = {"recordings": [], "folder": p["folder"]}
+    lab = sorted(folder.glob("*.mcap")) if folder.is_dir() else []
+    sim = sorted(ctx.input("tactile.record_presses", "tactile/presses-sim").glob("*.mcap"))
+    result: dict = {"recordings": [], "simulated": [], "folder": p["folder"]}
     ckpt = ctx.deps[ctx.params["tactile.force_benchmark.checkpoint"]]
-    if files and not (ckpt / "model.ckpt.index").exists():
-        result["note"] = (f"{len(files)} press recordings but no ICRA 2019 checkpoint in "
-                          f"{ctx.params['tactile.force_benchmark.checkpoint']}: nothing evaluated")
-        ctx.log.warning(result["note"])
-        files = []
     model = None
-    metrics: dict = {}
-    for f in files:
-        if model is None:
-            try:
-                model = build_model(read_checkpoint(ckpt))
-            except CheckpointError as e:
-                raise MFMError(f"tactile.presses: {e}") from None
+    if (ckpt / "model.ckpt.index").exists():
         try:
-            log = read_presses(f)
-        except LogError as e:
+            model = build_model(read_checkpoint(ckpt))
+        except CheckpointError as e:
             raise MFMError(f"tactile.presses: {e}") from None
-        rec = {"file": f.name, "source": log.meta.get("source", ""),
-               "ft_sign_stated": log.meta.get("ft_sign", ""), "contacts": len(log.contacts),
-               "absent_fields": log.meta.get("absent_fields", "none"),
-               "force_level": log.rest_level[1], "fingers": {}}
-        for finger in log.fingers:
-            res = evaluate_finger(
-                log, finger, lambda e, _pdc, net=model: estimate_forces(net, e.astype("float32")),
-                min_force_n=p["min_force_n"], pdc_gate=p["pdc_gate"],
-                min_contacts=p["min_contacts"], sign_margin_deg=p["sign_margin_deg"])
-            rec["fingers"][finger] = res
-            for w in res["warnings"]:
-                ctx.log.warning("%s %s", f.name, w)
-            ctx.log.info("%s %s: %s", f.name, finger,
-                         {k: v for k, v in res.items() if k not in ("conventions", "tares")})
-        result["recordings"].append(rec)
-        metrics |= finger_metrics(rec)
-    (ctx.out / "results.json").write_text(json.dumps(result, indent=1, sort_keys=True) + "\n")
-    ctx.metrics({"recordings": len(result["recordings"]), **metrics})
+    else:
+        result["note"] = (f"no ICRA 2019 checkpoint in "
+                          f"{ctx.params['tactile.force_benchmark.checkpoint']}: the network is "
+                          f"not evaluated on the {len(sim)} simulated and {len(lab)} lab press "
+                          f"recordings (the sensor's figures are)")
+        ctx.log.warning(result["note"])
+    metrics: dict = {}
+    for kind, files in (("simulated", sim), ("recordings", lab)):
+        for f in files:
+            rec = evaluate_recording(f, model, p, ctx.log)
+            result[kind].append(rec)
+            metrics |= finger_metrics(rec) if kind == "recordings" else {
+                f"sim {k}": v for k, v in finger_metrics(rec).items()}
+    (ctx.out / "results.json").write_text(json.dumps(result, indent=1, sort_keys=True,
+                                                     default=float) + "\n")
+    ctx.metrics({"recordings": len(result["recordings"]), "simulated": len(result["simulated"]),
+                 **metrics})
