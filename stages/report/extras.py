@@ -105,7 +105,6 @@ def presses(ctx, rep: Report) -> None:
         f"sim {f}": r["fingers"][f]["sensor"] for r in sims for f in r["fingers"]}
     if sims and any("median_deg" in x for r in sims for x in r["fingers"].values()):
         body.append(("table", network_table(rep, sims)))
-    numbers = rep.numbers.setdefault("presses", {})
     for rec in labs:
         t = Table(f"presses_{rec['file'].removesuffix('.mcap')}",
                   f"A lab's presses: {rec['file']} ({rec['source']}; {rec['contacts']} contacts; "
@@ -116,7 +115,7 @@ def presses(ctx, rep: Report) -> None:
                    "|F| ratio, median", "fit median (deg)"])
         notes = []
         for finger, r in rec["fingers"].items():
-            numbers.setdefault(rec["file"], {})[finger] = r
+            rep.numbers.setdefault("presses", {}).setdefault(rec["file"], {})[finger] = r
             if "conventions" not in r:
                 t.add(finger, "-", f"{r.get('contacts_fit', 0)} / {r.get('contacts_test', 0)}",
                       str(r.get("frames_test", 0)), r.get("note", "-"), "-", "-", "-", "-")

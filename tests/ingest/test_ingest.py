@@ -278,7 +278,12 @@ def test_press_stage_without_recordings(tmp_path):
     ws.mfm("run", "tactile.presses", timeout=300)
     assert json.loads(ws.out("tactile.presses", "results.json").read_text())[
         "recordings"] == []
-    assert report_of(ws.out("tactile.presses", "results.json")).sections == []  # says nothing
+    # the simulated presses only: no lab table, no lab numbers
+    rep = report_of(ws.out("tactile.presses", "results.json"))
+    ((title, body),) = rep.sections
+    assert [x[1].key for x in body if x[0] == "table"] == ["presses_sensor"]
+    assert "presses" not in rep.numbers and set(rep.numbers["presses_sensor"]) == {
+        "sim index", "sim middle", "sim thumb"}
 
 
 # --- item 2: bad input, a clear error, nothing half written ------------------------------------
