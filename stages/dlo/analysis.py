@@ -109,3 +109,60 @@ def near_limits(q: np.ndarray, limits: np.ndarray, margin_rad: float) -> dict:
     return {"any_fraction": float(near.any(axis=1).mean()),
             "fraction": near.mean(axis=0).tolist(),
             "closest_rad": room.min(axis=0).tolist()}
+
+
+def tension_deficit(t: np.ndarray, f: np.ndarray, grasp: np.ndarray, controller: str,
+                    kp: float, f_star: float, f_ref: np.ndarray | None = None,
+                    v_ref: np.ndarray | None = None, free_length: float | None = None
+                    ) -> dict:
+    """Where a proportional tension loop's mean force error comes from (docs/dlo.md, "Why the
+    post runs hold the tension low"), each term in N, means over the samples given.
+
+    A proportional loop moves the hand only from an error, so every steady motion the task needs
+    costs a steady error. With f_hat the measured pull's direction and v_out = -v . f_hat the
+    hand's speed away from where the DLO pulls (a hand circling a post against a pull that
+    trails behind it, toward where the DLO leaves the post, moves away from the pull without
+    changing the DLO's length; a DLO whose free length shrinks draws the hand in, v_out < 0):
+
+    - FT (u = k_P (f - f*)): along f_hat, |f| - f* . f_hat = -v_out / k_P, so
+      |f| - f* = f* (cos delta - 1) - v_out / k_P, delta the offset angle. ``lag_n`` is the
+      first term, ``outward_n`` the second; ``a_priori_lag_n`` the first from the gain and the
+      reference alone: the hand circles at v_t = L0 |d f_hat*/dt| (the reference's own turn
+      rate times the free length), which needs a tangential error f* sin delta = v_t / k_P,
+      so the term is f* (sqrt(1 - (v_t / (k_P f*))^2) - 1).
+    - FVT (the hand moves at x* along x_hat* - u_f f_hat, u_f = k_P (f* - |f|)): along f_hat,
+      v_out = x* (u_f - x_hat* . f_hat) / n, n ~ 1, so |f| - f* = -(x_hat* . f_hat) / k_P
+      - v_out / (x* k_P). ``direction_n`` is the first term (the desired velocity pointing
+      toward where the DLO pulls: an open-loop circle off the post's axis), ``outward_n`` the
+      second.
+
+    ``predicted_n`` is the sum of the terms, ``measured_n`` the mean of |f| - f*; the D term and
+    the force filter are left out (zero mean in a steady run). ``grasp`` (n, 3): the hand's
+    position in the frame of ``f``; the hand's velocity is its central difference."""
+    t, f, grasp = (np.asarray(a, float) for a in (t, f, grasp))
+    mag = np.linalg.norm(f, axis=1)
+    f_hat = f / np.maximum(mag, 1e-12)[:, None]
+    v = np.gradient(grasp, t, axis=0)
+    v_out = -(v * f_hat).sum(axis=1)
+    out = {"controller": controller, "measured_n": float((mag - f_star).mean()),
+           "v_out_mm_s": float(1e3 * v_out.mean())}
+    if controller == "FT":
+        r_hat = f_ref / np.linalg.norm(f_ref, axis=1, keepdims=True)
+        lag = float((f_star * ((f_hat * r_hat).sum(axis=1) - 1.0)).mean())
+        terms = {"lag_n": lag, "outward_n": float((-v_out / kp).mean())}
+        if free_length is not None:
+            v_t = free_length * np.linalg.norm(np.gradient(r_hat, t, axis=0), axis=1)
+            s = np.clip(v_t / (kp * f_star), 0.0, 1.0)
+            terms["a_priori_lag_n"] = float((f_star * (np.sqrt(1.0 - s**2) - 1.0)).mean())
+            terms["v_t_mm_s"] = float(1e3 * v_t.mean())
+    elif controller == "FVT":
+        speed = np.linalg.norm(v_ref, axis=1)
+        x_hat = v_ref / np.maximum(speed, 1e-12)[:, None]
+        terms = {"direction_n": float((-(x_hat * f_hat).sum(axis=1) / kp).mean()),
+                 "outward_n": float((-v_out / (speed * kp)).mean())}
+    else:
+        raise ValueError(f"controller {controller!r}: expected 'FT' or 'FVT'")
+    out.update(terms)
+    out["predicted_n"] = terms.get("lag_n", 0.0) + terms.get("direction_n", 0.0) \
+        + terms["outward_n"]
+    return out

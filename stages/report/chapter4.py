@@ -93,6 +93,7 @@ def chapter4(ctx, rep: Report, pub: dict, out: Path) -> None:
     fig = np.load(src / "figures.npz")
     body = rep.section("Chapter 4: FT and FVT tension control (simulated WAM and DLOs)")
     _table_4_1(rep, body, pub, table, quarantined)
+    _deficit(body, table)
     _ft_axes(body, pub, table)
     _rise_increase(rep, body, pub, table)
     _ch4_claims(rep, body, pub["ch4_claims"], table, fig)
@@ -146,6 +147,26 @@ def _table_4_1(rep: Report, body: list, pub: dict, table: dict, quarantined: dic
                      f"{worst['controller']} with the {worst['dlo']}; published: within "
                      f"{within:.2f} N);"
                      " the FT offset angles and the rise times are compared row by row."))
+
+
+def _deficit(body: list, table: dict) -> None:
+    """Where each post run's mean force error comes from: the proportional loop's terms
+    (stages/dlo/analysis.py tension_deficit) beside the run's mean."""
+    t = Table("tension_deficit", "Where the post runs' mean error in |f| comes from: a "
+              "proportional loop moves the hand only from an error, so each steady motion the "
+              "task needs costs a steady error (docs/dlo.md)",
+              ["run", "measured (N)", "predicted (N)", "FT: lag, f* (cos delta - 1)",
+               "FT: lag from k_P and the reference alone", "FVT: x_hat* toward the pull",
+               "hand moving away from the pull", "v away (mm/s)"])
+    for name in ("ft-fishing_line", "ft-rope", "fvt-fishing_line", "fvt-rope"):
+        d = (table.get(name) or {}).get("tension_deficit")
+        if not d:
+            continue
+        t.add(name, fmt(d["measured_n"]), fmt(d["predicted_n"]), fmt(d.get("lag_n")),
+              fmt(d.get("a_priori_lag_n")), fmt(d.get("direction_n")), fmt(d["outward_n"]),
+              fmt(d["v_out_mm_s"]))
+    if t.rows:
+        body.append(("table", t))
 
 
 def _ft_axes(body: list, pub: dict, table: dict) -> None:

@@ -534,3 +534,73 @@ def test_joint_verdicts_against_scipy_on_two_configurations():
     assert row["PD"]["stable"] == (worst > -1 / k_max)
     _w, h = signal.freqs(*pd(1.0, 0.0), worN=w[:3])
     assert curves["PD/re"].shape == w.shape and np.isfinite(h).all()
+
+
+def _p_loop_on_a_winding_spring(controller: str, w: float, seconds: float = 12.0):
+    """A point hand on a stiff spring to a fixed point p = 0 whose rest length shrinks at w
+    (m/s, a DLO winding round a post), under a P-only FT loop on a reference rotating round
+    the cone (eqs. 4.12-4.16) or an FVT loop on the circle (eq. 4.17): integrated by explicit
+    Euler, independent of the analysis."""
+    from stages.dlo.controllers import (
+        FTController,
+        FVTController,
+        ft_cone_reference,
+        fvt_circle_velocity,
+    )
+
+    f_star, L0, alpha, omega, k, dt = 12.5, 0.3, math.radians(60), math.radians(8), 2000.0, 1e-3
+    kp = 0.0187
+    t = np.arange(1, int(seconds / dt) + 1) * dt
+    ref = ft_cone_reference(f_star, L0, alpha, omega, t)
+    speed = omega * L0 * math.sin(alpha)
+    # the FVT circle (eq. 4.17, in x-z) is the FT cone's circle about the cone's axis (y)
+    vref = fvt_circle_velocity(speed, omega, t)
+    x = -ref[0] / f_star * (L0 + f_star / k)          # on the cone, at the reference's tension
+    if controller == "FVT":
+        x = np.array([0.0, L0 * math.cos(alpha), -L0 * math.sin(alpha)]) * (1 + f_star / k / L0)
+        ctl = FVTController(kp / speed, 0.0, dt=dt, v_max=10.0)
+    else:
+        ctl = FTController(kp, 0.0, dt=dt, v_max=10.0)
+    fs, xs = [], []
+    for i in range(len(t)):
+        d = float(np.linalg.norm(x))
+        f = -k * (d - (L0 - w * t[i])) * x / d         # the pull toward p
+        fs.append(f)
+        xs.append(x.copy())
+        v = ctl.step(ref[i], f) if controller == "FT" else ctl.step(f_star, vref[i], f)
+        x = x + dt * v
+    return t, np.array(fs), np.array(xs), ref, vref, kp, f_star, L0, speed
+
+
+@pytest.mark.parametrize("w", [0.0, 0.002])
+def test_ft_tension_deficit_is_the_lag_and_the_hands_motion_along_the_pull(w):
+    from stages.dlo.analysis import tension_deficit
+
+    t, f, x, ref, _, kp, f_star, L0, speed = _p_loop_on_a_winding_spring("FT", w)
+    keep = t > 2.0
+    d = tension_deficit(t[keep], f[keep], x[keep], "FT", kp, f_star, f_ref=ref[keep],
+                        free_length=L0)
+    assert abs(d["predicted_n"] - d["measured_n"]) < 0.01 * abs(d["measured_n"]) + 1e-3
+    # the shrinking rest length draws the hand toward p at w: a steady surplus of w / k_P
+    assert abs(d["outward_n"] - w / kp) < 0.02 * w / kp + 1e-3
+    if w == 0:
+        # closed form, from the gain and the reference alone: sin(delta) = v_t / (k_P f*)
+        closed = f_star * (math.sqrt(1 - (speed / (kp * f_star)) ** 2) - 1)
+        assert closed < -0.1
+        assert abs(d["measured_n"] - closed) < 0.06 * abs(closed)
+        assert abs(d["a_priori_lag_n"] - closed) < 0.06 * abs(closed)
+    else:    # the hand's circle shrinks with the rest length: the a-priori lag is an upper bound
+        assert d["a_priori_lag_n"] < d["lag_n"] < 0
+
+
+def test_fvt_tension_deficit_names_the_hands_motion_along_the_pull():
+    from stages.dlo.analysis import tension_deficit
+
+    w = 0.002
+    t, f, x, _, vref, kp, f_star, _, speed = _p_loop_on_a_winding_spring("FVT", w)
+    keep = t > 2.0
+    d = tension_deficit(t[keep], f[keep], x[keep], "FVT", kp / speed, f_star, v_ref=vref[keep])
+    assert abs(d["outward_n"] - w / kp) < 0.05 * w / kp
+    assert abs(d["predicted_n"] - d["measured_n"]) < 0.05 * abs(d["measured_n"]) + 2e-3
+    with pytest.raises(ValueError, match="expected 'FT' or 'FVT'"):
+        tension_deficit(t, f, x, "PID", kp, f_star)

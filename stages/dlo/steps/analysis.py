@@ -7,7 +7,8 @@ measured on the step itself):
   rise time of the force magnitude (stages/dlo/analysis.py defines it), the FVT internals of
   Figure 4.9 (u_f; angle between f_hat and the commanded direction; angle between the desired
   and commanded directions), the inverse condition number's range and its correlation with the
-  FT offset angle (the claim of Figure 4.8).
+  FT offset angle (the claim of Figure 4.8), and where the mean force error comes from
+  (``tension_deficit``: the proportional loop's cost of the steady motions the task needs).
 The cleat run: the force error while FVT is active in phases 1 and 4 (Figure 4.12).
 Every log is checked (stages/dlo/logs.py: complete, CRCs, topics, finite values, time order,
 the cleat's phase markers) and each post run that dlo.post's controllers x DLOs expect must be
@@ -67,7 +68,24 @@ def summarise(run: dict, transient_s: float) -> dict:
             "angle_desired_command_max_deg": float(a_dc.max()),
             "error_vs_inv_cond_r": _corr(np.abs(err), run["inverse_condition_number"][keep]),
         })
+    out["tension_deficit"] = _deficit(run, keep, ctl, out["kp"], f_star)
     return out
+
+
+def _deficit(run: dict, keep, ctl: str, kp: float, f_star: float) -> dict | None:
+    """Where the mean force error comes from (stages/dlo/analysis.py tension_deficit), for a
+    run whose metadata state the proportional gain; None otherwise."""
+    import math
+
+    from stages.dlo.analysis import tension_deficit
+
+    if not (math.isfinite(kp) and kp > 0) or ctl not in ("FT", "FVT"):
+        return None
+    free = run["meta"].get("free_length_m")
+    return tension_deficit(run["t"][keep], run["force"][keep], run["grasp_position"][keep],
+                           ctl, kp, f_star, f_ref=run["force_reference"][keep],
+                           v_ref=run["velocity_reference"][keep],
+                           free_length=None if free is None else float(free))
 
 
 def _corr(a, b) -> float:
