@@ -146,6 +146,11 @@ def tension_deficit(t: np.ndarray, f: np.ndarray, grasp: np.ndarray, controller:
     v_out = -(v * f_hat).sum(axis=1)
     out = {"controller": controller, "measured_n": float((mag - f_star).mean()),
            "v_out_mm_s": float(1e3 * v_out.mean())}
+    ref = {"FT": ("f_ref", f_ref), "FVT": ("v_ref", v_ref)}.get(controller)
+    if ref is not None and (ref[1] is None or not np.isfinite(ref[1]).all()
+                            or not np.linalg.norm(ref[1], axis=1).all()):
+        raise ValueError(f"{controller}: {ref[0]} must be given, finite and non-zero on every "
+                         "sample (select the active steps first)")
     if controller == "FT":
         r_hat = f_ref / np.linalg.norm(f_ref, axis=1, keepdims=True)
         lag = float((f_star * ((f_hat * r_hat).sum(axis=1) - 1.0)).mean())
@@ -157,7 +162,7 @@ def tension_deficit(t: np.ndarray, f: np.ndarray, grasp: np.ndarray, controller:
             terms["v_t_mm_s"] = float(1e3 * v_t.mean())
     elif controller == "FVT":
         speed = np.linalg.norm(v_ref, axis=1)
-        x_hat = v_ref / np.maximum(speed, 1e-12)[:, None]
+        x_hat = v_ref / speed[:, None]
         terms = {"direction_n": float((-(x_hat * f_hat).sum(axis=1) / kp).mean()),
                  "outward_n": float((-v_out / (speed * kp)).mean())}
     else:

@@ -604,3 +604,26 @@ def test_fvt_tension_deficit_names_the_hands_motion_along_the_pull():
     assert abs(d["predicted_n"] - d["measured_n"]) < 0.05 * abs(d["measured_n"]) + 2e-3
     with pytest.raises(ValueError, match="expected 'FT' or 'FVT'"):
         tension_deficit(t, f, x, "PID", kp, f_star)
+    bad = vref.copy()
+    bad[5] = np.nan                       # an inactive step left in: named, not a NaN mean
+    with pytest.raises(ValueError, match="v_ref must be given, finite and non-zero"):
+        tension_deficit(t, f, x, "FVT", kp / speed, f_star, v_ref=bad)
+    with pytest.raises(ValueError, match="f_ref must be given"):
+        tension_deficit(t, f, x, "FT", kp, f_star)
+
+
+def test_the_analysis_step_leaves_inactive_steps_out_of_the_deficit():
+    from stages.dlo.steps.analysis import _deficit
+
+    t, f, x, ref, vref, kp, f_star, L0, _ = _p_loop_on_a_winding_spring("FT", 0.0, seconds=4.0)
+    run = {"t": t, "force": f, "grasp_position": x, "force_reference": ref.copy(),
+           "velocity_reference": np.zeros_like(vref), "meta": {"free_length_m": str(L0)}}
+    keep = t > 2.0
+    whole = _deficit(run, keep, "FT", kp, f_star)
+    run["force_reference"][-100:] = np.nan      # the controller inactive at the end
+    part = _deficit(run, keep, "FT", kp, f_star)
+    assert part is not None and np.isfinite(part["predicted_n"])
+    assert abs(part["measured_n"] - whole["measured_n"]) < 0.02
+    run["force_reference"][:] = np.nan
+    assert _deficit(run, keep, "FT", kp, f_star) is None
+    assert _deficit(run, keep, "FT", float("nan"), f_star) is None   # a lab's log, no gain

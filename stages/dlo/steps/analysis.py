@@ -81,10 +81,16 @@ def _deficit(run: dict, keep, ctl: str, kp: float, f_star: float) -> dict | None
 
     if not (math.isfinite(kp) and kp > 0) or ctl not in ("FT", "FVT"):
         return None
+    import numpy as np
+
+    ref = run["force_reference"] if ctl == "FT" else run["velocity_reference"]
+    rows = keep & np.isfinite(ref).all(axis=1) & (np.linalg.norm(np.nan_to_num(ref), axis=1) > 0)
+    if rows.sum() < 3:      # the controller was never active with a reference after the step
+        return None
     free = run["meta"].get("free_length_m")
-    return tension_deficit(run["t"][keep], run["force"][keep], run["grasp_position"][keep],
-                           ctl, kp, f_star, f_ref=run["force_reference"][keep],
-                           v_ref=run["velocity_reference"][keep],
+    return tension_deficit(run["t"][rows], run["force"][rows], run["grasp_position"][rows],
+                           ctl, kp, f_star, f_ref=run["force_reference"][rows],
+                           v_ref=run["velocity_reference"][rows],
                            free_length=None if free is None else float(free))
 
 
