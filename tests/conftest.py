@@ -34,6 +34,16 @@ def pytest_collection_modifyitems(config, items):
             item.add_marker(pytest.mark.xdist_group("tiny_ch3"))
 
 
+def _as_in_a_terminal() -> None:
+    """SIGINT and SIGQUIT as a command typed at a terminal has them. A suite started in the
+    background (`nohup make test &`) runs with both ignored, and a child inherits that, so a
+    test sending SIGINT would see it ignored; SIGHUP stays as it is (nohup's, on purpose)."""
+    import signal
+
+    for sig in (signal.SIGINT, signal.SIGQUIT):
+        signal.signal(sig, signal.SIG_DFL)
+
+
 class Workspace:
     """A workspace folder with its own params.toml and toy stage package ``toy``."""
 
@@ -67,7 +77,7 @@ class Workspace:
         env = {**os.environ, "PYTHONPATH": str(REPO)}
         return subprocess.Popen([sys.executable, "-m", "pipeline", *args], cwd=self.root,
                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                                env=env, start_new_session=True)
+                                env=env, start_new_session=True, preexec_fn=_as_in_a_terminal)
 
     def count(self, stage: str) -> int:
         """How many times a toy stage body ran (toy stages append a line per run)."""
@@ -188,6 +198,10 @@ def project_workspace(root: Path) -> Workspace:
     return w
 
 
+#: The simulated presses the press stage always evaluates beside a lab's, cut to two per finger:
+#: tests of the lab path (tests/ingest) need them present, not at the paper's 60 per finger.
+FEW_SIM_PRESSES = ("--set", "tactile.protocol.presses.presses=2")
+
 TINY_CH3 = ["--set", "tactile.protocol.ch3.sessions=2", "--set",
             "tactile.protocol.ch3.angle_step_deg=120.0", "--set",
             "tactile.protocol.ch3.replicates=1", "--set", "tactile.protocol.ch3.speeds=[0.04]"]
@@ -258,7 +272,10 @@ def smoke(tmp_path_factory) -> Workspace:
     """The whole pipeline in the smoke profile, built once per test session (read it, or copy
     it with :func:`copy_workspace` before changing anything)."""
     ws = project_workspace(tmp_path_factory.mktemp("smoke") / "ws")
-    ws.mfm("run", *SMOKE_ARGS, "--jobs", "1", timeout=1800)
+    # two stages at once: the smoke group is the suite's longest chain, and the DLO and the
+    # tactile stages are independent (the outputs do not depend on the schedule: the manifest
+    # test compares them with tests/smoke_manifest.json)
+    ws.mfm("run", *SMOKE_ARGS, "--jobs", "2", timeout=1800)
     return ws
 
 

@@ -19,6 +19,8 @@ from pathlib import Path
 import pytest
 from conftest import RECORDING, REPO, TOY_PARAMS, Workspace, project_workspace, toy
 
+from pipeline.workspace import make_writable_and_remove
+
 ALL = ["gen", "square@p", "square@q", "side", "total"]
 
 
@@ -303,23 +305,42 @@ def _report(src: Path, figures: int, size: int) -> None:
         (src / "figures" / f"f{k:03d}.png").write_bytes(os.urandom(size))
 
 
+def _publish_stopped_mid_copy(ws, reports: Path) -> subprocess.Popen[str] | None:
+    """`mfm publish` frozen (SIGSTOP) while its copy is under way, or None if it finished
+    first: a 60 MB copy can beat a loaded machine's polling loop, so the caller retries."""
+    p = ws.popen("publish")
+    deadline = time.time() + 60
+    while time.time() < deadline and p.poll() is None:
+        if len(list(ws.root.glob(".reports.new-*/figures/*"))) >= 3:
+            os.kill(p.pid, signal.SIGSTOP)
+            if list(ws.root.glob(".reports.new-*")) and \
+                    (reports / "index.md").read_text() == "old report\n":
+                return p                        # stopped mid-copy: the old report still there
+            os.kill(p.pid, signal.SIGCONT)
+            break
+        time.sleep(0.002)
+    p.communicate(timeout=60)
+    return None
+
+
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
 def test_publish_stopped_by_a_signal_leaves_the_old_report(tmp_path, sig):
     ws = project_workspace(tmp_path / "ws")
     _report(ws.root / "artifacts" / "report", 300, 200_000)
     reports = ws.root / "reports"
-    (reports / "figures").mkdir(parents=True)
-    (reports / "README.md").write_text("kept\n")
-    (reports / "index.md").write_text("old report\n")
-    old = sorted(p.relative_to(reports).as_posix() for p in reports.rglob("*"))
-    p = ws.popen("publish")
-    deadline = time.time() + 60
-    while time.time() < deadline:           # send it once the copy is under way
-        news = list(ws.root.glob(".reports.new-*/figures/*"))
-        if len(news) >= 3:
+    for _attempt in range(5):
+        make_writable_and_remove(reports)
+        (reports / "figures").mkdir(parents=True)
+        (reports / "README.md").write_text("kept\n")
+        (reports / "index.md").write_text("old report\n")
+        old = sorted(p.relative_to(reports).as_posix() for p in reports.rglob("*"))
+        p = _publish_stopped_mid_copy(ws, reports)
+        if p is not None:
             break
-        time.sleep(0.002)
-    p.send_signal(sig)
+    else:
+        pytest.fail("mfm publish finished its copy before it could be stopped, 5 times")
+    p.send_signal(sig)                          # delivered once it runs again
+    os.kill(p.pid, signal.SIGCONT)
     out, err = p.communicate(timeout=60)
     assert p.returncode == 128 + sig, err
     assert f"stopped by signal {int(sig)}" in err and "Traceback" not in err

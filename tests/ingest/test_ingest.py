@@ -12,7 +12,7 @@ from pathlib import Path
 import ingest_fixtures as fx
 import numpy as np
 import pytest
-from conftest import CHECKPOINT, TINY_CH3, copy_workspace, project_workspace
+from conftest import CHECKPOINT, FEW_SIM_PRESSES, TINY_CH3, copy_workspace, project_workspace
 
 from stages.ingest.cli import ingest
 from stages.ingest.mapping import IngestError, load_mapping
@@ -159,7 +159,7 @@ def test_ros2_presses_through_the_press_stage(press_data, tmp_path, storage):
     ws = project_workspace(tmp_path / "ws")
     r = ws.mfm("ingest", str(bag), "--map", str(tmp_path / "ros2.toml"))
     assert "8 contacts (8 with a no-contact window)" in r.stdout
-    ws.mfm("run", "tactile.presses", *CKPT_SET, timeout=600)
+    ws.mfm("run", "tactile.presses", *CKPT_SET, *FEW_SIM_PRESSES, timeout=600)
     check_presses(json.loads(ws.out("tactile.presses", "results.json").read_text()),
                   press_data, f"presses_{storage}.mcap")
     # the report's section: one row per finger and sign convention, the better one marked
@@ -205,7 +205,7 @@ def test_table_presses_segmented_from_pdc(three_fingers, tmp_path):
     assert sorted(log.no_contact) == ["ff", "mf", "th"]   # the baseline file, per finger
     ws = project_workspace(tmp_path / "ws2")
     (ws.root / "data_raw").symlink_to(raw)
-    ws.mfm("run", "tactile.presses", *CKPT_SET, timeout=600)
+    ws.mfm("run", "tactile.presses", *CKPT_SET, *FEW_SIM_PRESSES, timeout=600)
     check_presses(json.loads(ws.out("tactile.presses", "results.json").read_text()),
                   three_fingers, "three_fingers.mcap")
 
@@ -227,7 +227,7 @@ def test_ros1_shadow_hand_presses(press_data, tmp_path):
     assert [c["finger"] for c in log.contacts] == [f for *_, f in press_data.contacts]
     ws = project_workspace(tmp_path / "ws")
     (ws.root / "data_raw").symlink_to(raw)
-    ws.mfm("run", "tactile.presses", *CKPT_SET, timeout=600)
+    ws.mfm("run", "tactile.presses", *CKPT_SET, *FEW_SIM_PRESSES, timeout=600)
     check_presses(json.loads(ws.out("tactile.presses", "results.json").read_text()),
                   press_data, "shadow.mcap")
 
@@ -275,7 +275,7 @@ def test_segment_analytic():
 
 def test_press_stage_without_recordings(tmp_path):
     ws = project_workspace(tmp_path / "ws")
-    ws.mfm("run", "tactile.presses", timeout=300)
+    ws.mfm("run", "tactile.presses", *FEW_SIM_PRESSES, timeout=300)
     assert json.loads(ws.out("tactile.presses", "results.json").read_text())[
         "recordings"] == []
     # the simulated presses only: no lab table, no lab numbers

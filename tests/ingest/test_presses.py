@@ -14,7 +14,7 @@ from pathlib import Path
 import ingest_fixtures as fx
 import numpy as np
 import pytest
-from conftest import CHECKPOINT, project_workspace
+from conftest import CHECKPOINT, FEW_SIM_PRESSES, project_workspace
 
 from stages.ingest.cli import ingest
 from stages.ingest.mapping import IngestError
@@ -287,7 +287,7 @@ def test_the_warty_recording_through_the_press_stage(checkpoint, tmp_path):
     (tmp_path / "m.toml").write_text(mapping(name="finger1"))
     ws.mfm("ingest", str(src), "--map", str(tmp_path / "m.toml"))
     ws.mfm("run", "tactile.presses", "--set",
-           f'tactile.force_benchmark.checkpoint="{CKPT}"', timeout=600)
+           f'tactile.force_benchmark.checkpoint="{CKPT}"', *FEW_SIM_PRESSES, timeout=600)
     res = json.loads(ws.out("tactile.presses", "results.json").read_text())
     (rec,) = res["recordings"]
     assert rec["absent_fields"] == "pac, pdc, tac, tdc" and rec["force_level"] == "sensor zero"

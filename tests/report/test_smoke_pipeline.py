@@ -34,7 +34,7 @@ def test_smoke_pipeline_runs_and_verifies_in_a_copy_elsewhere(smoke, tmp_path):
     moved = copy_workspace(ws, tmp_path / "elsewhere" / "ws")
     st = moved.mfm("status")
     assert f"all {len(ws.lock()['stages'])} stages up to date" in st.stdout
-    r = moved.mfm("verify", timeout=1800)
+    r = moved.mfm("verify", "--jobs", "2", timeout=1800)
     assert "verify: all outputs identical" in r.stdout, r.stdout + r.stderr
     lock = ws.lock()
     expected = {"tactile.record@ch2", "tactile.record@ch3", "tactile.hmm@ch2",
