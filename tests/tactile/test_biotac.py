@@ -124,14 +124,14 @@ def test_baselines_in_the_real_range():
     assert e.min() >= 1900 and e.max() <= 3400  # baselines of 2,000-3,300 counts
 
 
-def press_slopes(seed, angle, offset_mm=(0.0, 0.0)):
+def press_slopes(seed, angle, offset_mm=(0.0, 0.0), params=None):
     """A press from 0 to 6 N held 1 s at each of 31 levels, streamed through the whole model
     (a sensor's gains, the lag, the noise); least-squares slopes of the raw counts against |F|
     over 2-5 N, as measured on the real fingers."""
     rng = np.random.default_rng(seed)
     sensor = SensorInstance.draw(rng)
     sensor.contact_offset_mm = np.asarray(offset_mm, dtype=float)
-    model = BioTacModel(sensor, angle, rng)
+    model = BioTacModel(sensor, angle, rng, params)
     levels = np.linspace(0.0, 6.0, 31)
     force = np.repeat(levels, 100)
     out = model.frames(force, np.zeros((len(force), 2)), np.zeros(len(force)),
@@ -190,3 +190,91 @@ def test_sessions_and_sensors_differ():
     day2 = a.for_session(rng)
     drift = np.abs(day2.baseline - a.baseline)
     assert 1 < drift.mean() < 60 and np.abs(day2.gain / a.gain - 1).max() < 0.15
+
+
+# --- non-idealities (docs/biotac-model.md, "Non-idealities"), each off at 0 -------------------
+
+WANDER = BioTacParams(drift_counts=148.0, drift_tau_s=300.0)
+
+
+def unloaded(params, seed, n):
+    rng = np.random.default_rng(seed)
+    model = BioTacModel(SensorInstance.draw(rng), 0.0, rng, params)
+    return model.frames(np.zeros(n), np.zeros((n, 2)), np.zeros(n), np.zeros(n, bool))
+
+
+def test_an_unloaded_finger_drifts_from_an_earlier_baseline_as_real_ones_do():
+    """docs/sources.md, BioTac 3: an unloaded finger sits 50-400 counts from a baseline taken
+    earlier in the session. Ten minutes of rest: the offset of each electrode's 1 s mean after
+    5 and 10 minutes from its first second's mean; the middle half of them inside 50-400."""
+    offsets = []
+    for seed in (21, 22, 23, 24):
+        e = unloaded(WANDER, seed, 60_000)["electrodes"].astype(float)
+        base = e[:100].mean(axis=0)
+        for t_s in (300, 600):
+            offsets.append(np.abs(e[t_s * 100 - 100:t_s * 100].mean(axis=0) - base))
+    q25, q50, q75 = np.percentile(np.concatenate(offsets), [25, 50, 75])
+    assert 50 <= q25 and q75 <= 400 and 100 <= q50 <= 250
+
+
+def test_the_wander_is_the_ornstein_uhlenbeck_process_it_states():
+    """Against the process's closed form: stationary std = drift_counts, correlation
+    exp(-lag / tau); the rest of the model unchanged (the wander is the whole difference)."""
+    p = BioTacParams(drift_counts=148.0, drift_tau_s=20.0, noise_std=0.0, drift_std_per_s=0.0)
+    off = BioTacParams(noise_std=0.0, drift_std_per_s=0.0)
+    n = 40_000                                      # 400 s = 20 tau
+    w = (unloaded(p, 5, n)["electrodes"].astype(float)
+         - unloaded(off, 5, n)["electrodes"].astype(float))       # the wander alone
+    assert np.abs(w[:, :]).max() > 100             # it is there
+    assert abs(w.std() / 148.0 - 1.0) < 0.2         # starts at 0, reaches its std in ~tau
+    lag = 2000                                      # 20 s = tau
+    x = w[5000:] - w[5000:].mean(axis=0)
+    corr = (x[lag:] * x[:-lag]).mean() / x.var()
+    assert abs(corr - math.exp(-1.0)) < 0.15
+    steps = np.diff(w, axis=0)                      # slow: under 3 counts from frame to frame
+    assert np.abs(steps).max() <= 1 + 6 * 148.0 * math.sqrt(2 * 0.01 / 20.0)
+
+
+def test_the_session_wander_at_trial_starts_is_the_same_process():
+    from stages.tactile.sim.record import _session_wander
+
+    starts = np.arange(3000) * 10_000_000_000       # a trial every 10 s
+    (x,) = _session_wander(WANDER, np.random.default_rng(8), starts, 1)
+    assert x.shape == (3000, 19)
+    assert abs(x.std() / 148.0 - 1.0) < 0.1          # stationary from the first trial on
+    a = (x[1:] * x[:-1]).mean() / x.var()
+    assert abs(a - math.exp(-10.0 / 300.0)) < 0.02
+    assert _session_wander(BioTacParams(), np.random.default_rng(8), starts, 2) is None
+
+
+def test_the_fluid_pressure_inflates_the_skin_over_every_electrode():
+    """The coupling adds c x gain x the pressure's force (PDC counts x 100 Pa x 1.5 cm^2) to
+    every electrode's counts: its difference to the same press without it, in closed form."""
+    c = 25.0
+    kw = {"noise_std": 0.0, "drift_std_per_s": 0.0, "pdc_noise_std": 0.0}
+    force = np.repeat(np.linspace(0.0, 6.0, 13), 50)
+    outs = []
+    for coupling in (0.0, c):
+        rng = np.random.default_rng(9)
+        sensor = SensorInstance.draw(rng)
+        model = BioTacModel(sensor, 0.0, rng, BioTacParams(
+            pressure_coupling_counts_per_n=coupling, **kw))
+        outs.append(model.frames(force, np.zeros((len(force), 2)), np.zeros(len(force)),
+                                 np.ones(len(force), bool)))
+    pdc_n = (outs[1]["pdc"] - sensor.pdc0) * P.pdc_pa_per_count * P.pdc_area_m2
+    rise = outs[1]["electrodes"].astype(float) - outs[0]["electrodes"]
+    # raw counts are clipped at the core and rounded: compare where neither bites
+    ok = outs[0]["electrodes"] > 50
+    np.testing.assert_allclose(rise[ok], (c * sensor.gain[None, :] * pdc_n[:, None])[ok],
+                               atol=1.6)
+    assert np.array_equal(outs[0]["pdc"], outs[1]["pdc"])
+
+
+@pytest.mark.parametrize("angle,offset", CONTACTS)
+def test_with_the_coupling_no_electrode_rises_more_than_real_ones(angle, offset):
+    """docs/sources.md, BioTac 3: no electrode rises with force by more than 50 counts per N
+    (x1.5 as above), and the press facts still hold with the coupling the params suggest."""
+    slope = press_slopes(11, angle, offset, BioTacParams(pressure_coupling_counts_per_n=25.0))
+    assert 0.0 < slope.max() <= 50
+    assert -370 * 1.5 <= slope.min() <= -180 / 1.5
+    assert 1100 / 1.5 <= np.abs(slope).sum() <= 2000 * 1.5

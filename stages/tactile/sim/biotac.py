@@ -70,6 +70,17 @@ class BioTacParams:
     noise_std: float = 5.5            # stationary standard deviation
     noise_lag1: float = 0.5           # correlation of one 10 ms sample with the next
     drift_std_per_s: float = 0.15
+    # non-idealities a real BioTac has (docs/biotac-model.md, "Non-idealities"); 0 turns each
+    # off. Baseline wander within a session: each electrode's rest level follows its own
+    # Ornstein-Uhlenbeck process with this stationary std (counts) and time constant, so an
+    # unloaded finger drifts from a baseline taken minutes earlier by sqrt(2) x drift_counts
+    # (docs/sources.md, BioTac 3: 50-400 counts; 148 puts the median at their geometric middle)
+    drift_counts: float = 0.0
+    drift_tau_s: float = 300.0
+    # the fluid pressure inflates the skin everywhere: counts rise on every electrode by this
+    # much per newton of pressure (docs/sources.md, BioTac 3: no electrode rises by more than
+    # 50 counts per N under a normal press, which bounds it)
+    pressure_coupling_counts_per_n: float = 0.0
     # fluid pressure: 100 Pa per count, contact area ~1.5 cm^2
     pdc_pa_per_count: float = 100.0
     pdc_area_m2: float = 1.5e-4
@@ -94,6 +105,9 @@ class SensorInstance:
     tdc0: float
     tac0: float
     contact_offset_mm: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    #: the electrodes' baseline wander (counts, (19,)) when the model starts: a trial that
+    #: starts minutes into a session starts where the session's drift has gone
+    drift0: np.ndarray = field(default_factory=lambda: np.zeros(N_ELECTRODES))
 
     @classmethod
     def draw(cls, rng: np.random.Generator) -> SensorInstance:
@@ -118,6 +132,7 @@ class SensorInstance:
             tdc0=self.tdc0 + float(rng.normal(0.0, 10.0)),
             tac0=self.tac0,
             contact_offset_mm=self.contact_offset_mm.copy(),
+            drift0=self.drift0.copy(),
         )
 
 
@@ -206,6 +221,11 @@ class BioTacModel:
         self.drift = np.zeros(N_ELECTRODES)
         # the rest noise's AR(1) state, drawn from its stationary distribution
         self.noise = rng.normal(0.0, self.p.noise_std, N_ELECTRODES)
+        # the baseline wander's state, and its own random stream (spawned, so the other
+        # streams are the same with and without it)
+        self.wander = np.array(sensor.drift0, dtype=float)
+        self.wander_rng = (np.random.default_rng(rng.bit_generator.seed_seq.spawn(1)[0])
+                           if self.p.drift_counts > 0.0 else None)
 
     def frames(self, normal_force: np.ndarray, core_shift_m: np.ndarray,
                slip_speed: np.ndarray, in_contact: np.ndarray) -> dict[str, np.ndarray]:
@@ -238,13 +258,18 @@ class BioTacModel:
             slow[k], slow_pdc[k], noise[k] = y, yp, z
         self.slow, self.slow_pdc, self.noise = y, yp, z
         change = p.fast_fraction * inst + (1.0 - p.fast_fraction) * slow
+        pdc_change = p.fast_fraction * pdc_inst + (1 - p.fast_fraction) * slow_pdc
+        if p.pressure_coupling_counts_per_n:
+            # the pressure's force (N): counts x Pa per count x the area it acts on
+            change = change - (p.pressure_coupling_counts_per_n * s.gain[None, :]
+                               * (pdc_change * p.pdc_pa_per_count * p.pdc_area_m2)[:, None])
         steps = self.rng.normal(0.0, p.drift_std_per_s * math.sqrt(FRAME_S), (n, N_ELECTRODES))
         drift = self.drift + np.cumsum(steps, axis=0)
         self.drift = drift[-1]
         # raw counts fall as the impedance rises: a BioTac's electrodes rest at 2,000-3,300
         # counts and drop toward a few hundred under load (docs/sources.md, BioTac 3: raw values
         # span about 260-3,470), so the impedance change is baseline - raw
-        e = s.baseline + drift - change + noise
+        e = s.baseline + drift - change + noise + self._wander(n)
         pdc = (s.pdc0 + p.fast_fraction * pdc_inst + (1 - p.fast_fraction) * slow_pdc
                + self.rng.normal(0.0, p.pdc_noise_std, n))
         burst = p.pac_counts_per_mm_s * slip * 1000.0
@@ -258,6 +283,22 @@ class BioTacModel:
 
         return {"electrodes": counts(e), "pdc": counts(pdc), "pac": counts(pac),
                 "tdc": counts(tdc), "tac": counts(tac)}
+
+    def _wander(self, n: int) -> np.ndarray | float:
+        """The next n frames of each electrode's baseline wander (counts, (n, 19)): an
+        Ornstein-Uhlenbeck process, x_k = a x_(k-1) + sqrt(1 - a^2) std e_k, a = exp(-dt/tau)."""
+        if self.wander_rng is None:
+            return 0.0
+        a = math.exp(-FRAME_S / self.p.drift_tau_s)
+        innov = self.wander_rng.normal(0.0, self.p.drift_counts * math.sqrt(1.0 - a * a),
+                                       (n, N_ELECTRODES))
+        out = np.empty((n, N_ELECTRODES))
+        x = self.wander
+        for k in range(n):
+            x = a * x + innov[k]
+            out[k] = x
+        self.wander = x
+        return out
 
     def frame(self, normal_force: float, core_shift_m: np.ndarray, slip_speed: float,
               in_contact: bool = True) -> dict[str, np.ndarray | int]:

@@ -22,6 +22,7 @@ import numpy as np
 
 from pipeline import MFMError, stage
 from stages.logs.recording import package_version, start_ns
+from stages.tactile.sim.record import SENSOR_KEYS
 
 #: The contacts are found in the force as a lab's are (docs/ingest.md, [trials]): the mapping
 #: ``tactile.record_presses`` hands to the writer.
@@ -83,7 +84,7 @@ def landing_sites(log, frames_t_ns: np.ndarray, t0_ns: int) -> list[str]:
 
 @stage("tactile.record_presses", recording=True,
        params=["tactile.protocol.presses", "tactile.sim", "tactile.record.source",
-               "tactile.record.start_time"],
+               "tactile.record.start_time", *(f"tactile.sensor.{k}" for k in SENSOR_KEYS)],
        outputs=["tactile/presses-sim/"])
 def record_presses(ctx) -> None:
     """Simulate every finger's calibration presses; one press recording per finger."""
@@ -92,7 +93,7 @@ def record_presses(ctx) -> None:
     from stages.ingest.write import write_presses
     from stages.tactile.sim.biotac import SensorInstance
     from stages.tactile.sim.press_rig import PressProtocol, PressRig, RigConfig
-    from stages.tactile.sim.record import MODEL_VERSION
+    from stages.tactile.sim.record import MODEL_VERSION, sensor_model
     from stages.tactile.sim.skin import SkinParams
 
     ctx.simulate_missing("tactile.record.source", "data_raw/tactile/presses-sim/",
@@ -105,6 +106,7 @@ def record_presses(ctx) -> None:
                     skin=SkinParams(stiffness=sim["skin_stiffness"], damping=sim["skin_damping"],
                                     mu_static=sim["mu_static"], mu_kinetic=sim["mu_kinetic"]))
     rig = PressRig(cfg)
+    sensor_params, nonideal = sensor_model(ctx)
     folder = ctx.out / "tactile" / "presses-sim"
     folder.mkdir(parents=True)
     metrics: dict = {}
@@ -114,14 +116,15 @@ def record_presses(ctx) -> None:
         sensor = SensorInstance.draw(rng)
         ft_bias = np.concatenate([rng.normal(0.0, 0.05, 3), rng.normal(0.0, 0.002, 3)])
         presses = protocol.finger_presses(rng)
-        log = rig.run_finger(presses, sensor, rng, ft_bias, protocol.no_contact_s)
+        log = rig.run_finger(presses, sensor, rng, ft_bias, protocol.no_contact_s,
+                             sensor_params)
         t0 = start_ns(ctx.params["tactile.record.start_time"], (k + 1) * 3600)  # an hour apart
         nc_t0 = t0 - int((protocol.no_contact_s + 60.0) * 1e9)     # a minute before
         rec = _recording(finger, log, t0, nc_t0)
         made_by = ("simulation", {
             "tool": "tactile.record_presses", "source": "simulation",
             "simulator": f"pybullet {package_version('pybullet')}",
-            "biotac_model": MODEL_VERSION, "seed": ctx.seed(f"finger-{finger}"),
+            "biotac_model": MODEL_VERSION, **nonideal, "seed": ctx.seed(f"finger-{finger}"),
             "protocol": json.dumps(pt, sort_keys=True),
             "rig": json.dumps(dataclasses.asdict(cfg), sort_keys=True)})
         info = write_presses(rec, _mapping(finger), folder / f"{finger}.mcap", made_by=made_by)

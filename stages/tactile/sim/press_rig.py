@@ -34,7 +34,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from stages.tactile.sim.biotac import BioTacModel, SensorInstance
+from stages.tactile.sim.biotac import BioTacModel, BioTacParams, SensorInstance
 from stages.tactile.sim.skin import SkinContact, SkinParams
 
 SITES = ("pad", "tip")
@@ -249,11 +249,12 @@ class PressRig:
         self.state = p.saveState(**pc)
 
     def run_finger(self, presses: list[PressSpec], sensor: SensorInstance,
-                   rng: np.random.Generator, ft_bias: np.ndarray, no_contact_s: float
-                   ) -> FingerLog:
+                   rng: np.random.Generator, ft_bias: np.ndarray, no_contact_s: float,
+                   sensor_params: BioTacParams | None = None) -> FingerLog:
         """Every press of one finger in turn, and the finger's no-contact recording first."""
         self.p.restoreState(self.state, physicsClientId=self.cid)
-        model = BioTacModel(sensor, 0.0, np.random.default_rng(rng.integers(2**63)))
+        model = BioTacModel(sensor, 0.0, np.random.default_rng(rng.integers(2**63)),
+                            sensor_params)
         n_nc = int(round(no_contact_s / 0.01))
         nc = model.frames(np.zeros(n_nc), np.zeros((n_nc, 2)), np.zeros(n_nc),
                           np.zeros(n_nc, bool))

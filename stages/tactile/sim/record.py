@@ -14,6 +14,7 @@ and a "session" metadata record.
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import time
 
@@ -32,6 +33,8 @@ TOPICS = {
 SENSOR_FRAMES = ("left", "right")
 FT_FRAME = "ft_sensor"
 MODEL_VERSION = "mfm-biotac-1"
+#: the BioTac model's non-idealities a recording takes from [tactile.sensor]
+SENSOR_KEYS = ("drift_counts", "drift_tau_s", "pressure_coupling_counts_per_n")
 _TESTBEDS: dict = {}
 
 
@@ -56,7 +59,7 @@ def record_trial(job: dict) -> dict:
     tb = _testbed(job["cfg"])
     spec = job["spec"]
     t_start = time.perf_counter()
-    log = tb.run_trial(spec, job["sensors"], job["ft_bias"])
+    log = tb.run_trial(spec, job["sensors"], job["ft_bias"], job.get("sensor_params"))
     wall = time.perf_counter() - t_start
     t0 = job["t0_ns"]
 
@@ -93,7 +96,8 @@ def _session_start_ns(start_iso: str, session: int) -> int:
 
 
 @stage("tactile.record", foreach=["ch2", "ch3"], recording=True,
-       params=["tactile.protocol.{item}", "tactile.sim", "tactile.record", "wam"],
+       params=["tactile.protocol.{item}", "tactile.sim", "tactile.sensor", "tactile.record",
+               "wam"],
        outputs=["tactile/{item}/"])
 def record(ctx) -> None:
     """Simulate the protocol's trials on the tactile testbed; one MCAP per session."""
@@ -119,8 +123,10 @@ def record(ctx) -> None:
         skin=SkinParams(stiffness=sim["skin_stiffness"], damping=sim["skin_damping"],
                         mu_static=sim["mu_static"], mu_kinetic=sim["mu_kinetic"]),
         skin_normal_stiffness=sim["skin_normal_stiffness"],
+        contact_scatter_mm=ctx.params["tactile.sensor.contact_scatter_mm"],
     )
     cfg_fields = dataclasses.asdict(cfg)
+    sensor_params, nonideal = sensor_model(ctx)
     sensors_rng = ctx.rng(f"{P}-sensors").numpy
     sensors = (SensorInstance.draw(sensors_rng), SensorInstance.draw(sensors_rng))
     folder = ctx.out / "tactile" / P
@@ -134,11 +140,19 @@ def record(ctx) -> None:
         ft_bias = np.concatenate([srng.normal(0.0, 0.05, 3), srng.normal(0.0, 0.002, 3)])
         trials = protocol.session_trials(s, srng)
         t_ns = _session_start_ns(rec["start_time"], s) + 1_000_000_000
-        jobs = []
+        starts = []
         for spec in trials:
-            jobs.append({"cfg": cfg_fields, "spec": spec, "sensors": session_sensors,
-                         "ft_bias": ft_bias, "t0_ns": t_ns})
+            starts.append(t_ns)
             t_ns += int(round((trial_duration(cfg, spec) + rec["reset_s"]) * 1e9))
+        wander = _session_wander(sensor_params, ctx.rng(f"{P}-session-{s}-drift").numpy,
+                                 np.array(starts), len(sensors))
+        jobs = []
+        for i, (spec, t0) in enumerate(zip(trials, starts, strict=True)):
+            trial_sensors = (session_sensors if wander is None else tuple(
+                dataclasses.replace(x, drift0=wander[j][i])
+                for j, x in enumerate(session_sensors)))
+            jobs.append({"cfg": cfg_fields, "spec": spec, "sensors": trial_sensors,
+                         "ft_bias": ft_bias, "t0_ns": t0, "sensor_params": sensor_params})
         robot_s += (t_ns - jobs[0]["t0_ns"]) / 1e9
         path = folder / f"session-{s + 1:02d}.mcap"
         with open(path, "wb") as f:
@@ -147,7 +161,7 @@ def record(ctx) -> None:
                 "protocol": P, "session": s + 1, "trials": len(trials),
                 "seed": ctx.seed(f"{P}-session-{s}"), "source": "simulation",
                 "simulator": f"pybullet {package_version('pybullet')}",
-                "biotac_model": MODEL_VERSION,
+                "biotac_model": MODEL_VERSION, **nonideal,
                 "contact_angle_deg": protocol.contact_angle_deg,
                 "ft_sensor": "simulated Nano17 under the left digit's face",
                 "wrench_rate_hz": rec["wrench_hz"], "joint_rate_hz": rec["joint_hz"],
@@ -186,6 +200,41 @@ def record(ctx) -> None:
     })
     if not math.isfinite(float(err_deg.std())):
         raise MFMError(f"tactile.record@{P}: non-finite diagnostics")
+
+
+def sensor_model(ctx):
+    """The BioTac model's constants with the non-idealities of [tactile.sensor], and what the
+    recording's metadata says of them: nothing when they are all off (the ideal model's logs
+    stay what they were), else the whole table."""
+    from stages.tactile.sim.biotac import BioTacParams
+
+    t = {k: ctx.params[f"tactile.sensor.{k}"] for k in SENSOR_KEYS}
+    params = BioTacParams(**t)
+    on = params.drift_counts > 0.0 or params.pressure_coupling_counts_per_n != 0.0
+    return params, ({"biotac_nonidealities": json.dumps(t, sort_keys=True)} if on else {})
+
+
+def _session_wander(params, rng: np.random.Generator, starts_ns: np.ndarray,
+                    n_sensors: int) -> list[np.ndarray] | None:
+    """Each sensor's baseline wander (counts, (trials, 19)) at each trial's start: the same
+    Ornstein-Uhlenbeck process the model runs within a trial, sampled exactly at the session's
+    trial starts (the first from its stationary distribution); None when it is off."""
+    from stages.tactile.sim.biotac import N_ELECTRODES
+
+    if params.drift_counts <= 0.0:
+        return None
+    gaps = np.diff(starts_ns, prepend=starts_ns[0]) / 1e9
+    out = []
+    for _ in range(n_sensors):
+        x = rng.normal(0.0, params.drift_counts, N_ELECTRODES)
+        xs = []
+        for g in gaps:
+            a = math.exp(-g / params.drift_tau_s)
+            x = a * x + rng.normal(0.0, params.drift_counts * math.sqrt(1.0 - a * a),
+                                   N_ELECTRODES)
+            xs.append(x)
+        out.append(np.array(xs))
+    return out
 
 
 def _stiffness_eigs(cfg) -> list[float]:

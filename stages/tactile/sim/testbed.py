@@ -30,7 +30,7 @@ import numpy as np
 
 from stages.robot.wam import LIMITS as WAM_LIMITS
 from stages.robot.wam import SERVO_KD, SERVO_KP, wam_urdf
-from stages.tactile.sim.biotac import BioTacModel, SensorInstance
+from stages.tactile.sim.biotac import BioTacModel, BioTacParams, SensorInstance
 from stages.tactile.sim.skin import SkinContact, SkinParams
 
 INCH = 0.0254
@@ -63,6 +63,7 @@ class TestbedConfig:
     joint_hz: int = 100
     ft_noise_n: float = 1.0 / 320.0         # Nano17 resolution in Fx, Fy
     ft_noise_nm: float = 1.0 / 64000.0
+    contact_scatter_mm: float = 0.4         # per-axis std of where a regrasp lands on the pad
     object_centre: tuple[float, float, float] = (0.65, 0.0, 0.2)
 
 
@@ -250,7 +251,7 @@ class Testbed:
     # kept whole: one trial's physics loop (grasp, baseline, perturbation, release) at 500
     # Hz with the skin, the servo and the logging sharing per-step state
     def run_trial(self, spec: TrialSpec, sensors: tuple[SensorInstance, SensorInstance],  # noqa: PLR0915
-                  ft_bias: np.ndarray) -> TrialLog:
+                  ft_bias: np.ndarray, sensor_params: BioTacParams | None = None) -> TrialLog:
         """Grasp, hold a stable baseline, perturb along the commanded angle, release.
 
         The loop runs at the physics rate in plain Python floats (numpy on 7-vectors costs more
@@ -265,8 +266,10 @@ class Testbed:
         models = []
         for s in sensors:
             inst = SensorInstance(s.baseline, s.gain, s.pdc0, s.pac0, s.tdc0, s.tac0,
-                                  s.contact_offset_mm + rng.normal(0.0, 0.4, 2))
-            models.append(BioTacModel(inst, phi, np.random.default_rng(rng.integers(2**63))))
+                                  s.contact_offset_mm
+                                  + rng.normal(0.0, cfg.contact_scatter_mm, 2), s.drift0)
+            models.append(BioTacModel(inst, phi, np.random.default_rng(rng.integers(2**63)),
+                                      sensor_params))
         skins = [SkinContact(cfg.skin), SkinContact(cfg.skin)]
         events = timeline(cfg, spec)
         ev = dict(events)
