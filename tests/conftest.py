@@ -198,9 +198,10 @@ def project_workspace(root: Path) -> Workspace:
     return w
 
 
-#: The simulated presses the press stage always evaluates beside a lab's, cut to two per finger:
-#: tests of the lab path (tests/ingest) need them present, not at the paper's 60 per finger.
-FEW_SIM_PRESSES = ("--set", "tactile.protocol.presses.presses=2")
+#: The simulated presses the press stage always evaluates beside a lab's, cut to two presses of
+#: one finger: tests of the lab path (tests/ingest) need them present, not the paper's 3 x 60.
+FEW_SIM_PRESSES = ("--set", "tactile.protocol.presses.presses=2",
+                   "--set", 'tactile.protocol.presses.fingers=["index"]')
 
 TINY_CH3 = ["--set", "tactile.protocol.ch3.sessions=2", "--set",
             "tactile.protocol.ch3.angle_step_deg=120.0", "--set",

@@ -275,7 +275,7 @@ def test_segment_analytic():
 
 def test_press_stage_without_recordings(tmp_path):
     ws = project_workspace(tmp_path / "ws")
-    ws.mfm("run", "tactile.presses", *FEW_SIM_PRESSES, timeout=300)
+    ws.mfm("run", "tactile.presses", "--set", "tactile.protocol.presses.presses=2", timeout=300)
     assert json.loads(ws.out("tactile.presses", "results.json").read_text())[
         "recordings"] == []
     # the simulated presses only: no lab table, no lab numbers

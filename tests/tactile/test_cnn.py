@@ -99,7 +99,7 @@ def test_error_rate_and_resolution_metrics():
 def test_mve_recovers_a_known_variance_pattern():
     rng = np.random.default_rng(1)
     g = setup(1)
-    n = 1600
+    n = 800             # seeds 1-3 give hi 0.084-0.095 (truth 0.09) and hi / lo 19-23 here
     angles = rng.uniform(0, 2 * math.pi, n)
     noisy = rng.uniform(size=n) < 0.5  # half the images carry 6x noisier labels
     x = field_images(angles, rng)
@@ -180,7 +180,7 @@ def test_frozen_mean_computed_once_gives_the_same_bits_as_rerunning_it():
     from stages.tactile.cnn import FrozenOutputs
 
     rng = np.random.default_rng(3)
-    angles = rng.uniform(0, 2 * np.pi, 600)        # 600 = 2 x 256 + 88: a short last batch
+    angles = rng.uniform(0, 2 * np.pi, 300)        # 300 = 256 + 44: a short last batch
     x, y = field_images(angles, rng), torch.from_numpy(direction_targets(angles))
     runs = []
     for fn in (train_mve, _mve_reference):
@@ -198,7 +198,7 @@ def test_frozen_mean_computed_once_gives_the_same_bits_as_rerunning_it():
     assert all(torch.equal(wa[k], wb[k]) for k in wa)
     net = TactileCNN().eval()
     frozen = FrozenOutputs(net, x)
-    for idx in (torch.arange(256), torch.arange(600)[-88:], torch.tensor([5, 3, 599])):
+    for idx in (torch.arange(256), torch.arange(300)[-44:], torch.tensor([5, 3, 299])):
         with torch.no_grad():
             assert torch.equal(frozen[idx], net(x[idx]))
 

@@ -7,6 +7,8 @@ import pytest
 from conftest import require
 
 require("pybullet")
+#: one xdist worker for the module: its 36-trial fixture (about 9 s) is built once, not per worker
+pytestmark = pytest.mark.xdist_group("testbed")
 
 from quasistatic import compliance_between_tips, predicted_angle_error  # noqa: E402
 
