@@ -155,10 +155,10 @@ def test_every_real_figure_is_computed(session):
     assert set(out) == set(REAL) and all(np.isfinite(v) for v in out.values())
 
 
-def press_ws(tmp_path, *extra: str, presses: int = 5):
+def press_ws(tmp_path, *extra: str, presses: int = 5, fingers: tuple[str, ...] = ("index",)):
     ws = project_workspace(tmp_path / "ws")
-    args = ("--profile", "smoke", "--set", 'tactile.protocol.presses.fingers=["index", "thumb"]',
-            "--set", f"tactile.protocol.presses.presses={presses}", *extra)
+    args = ("--profile", "smoke", "--set", f"tactile.protocol.presses.fingers={list(fingers)!r}"
+            .replace("'", '"'), "--set", f"tactile.protocol.presses.presses={presses}", *extra)
     return ws, args
 
 
@@ -166,7 +166,8 @@ def test_the_simulated_layout_reads_back_through_the_press_stage_without_a_check
         tmp_path):
     from stages.tactile.presses import read_presses
 
-    ws, args = press_ws(tmp_path, "--set", 'tactile.force_benchmark.checkpoint="none"')
+    ws, args = press_ws(tmp_path, "--set", 'tactile.force_benchmark.checkpoint="none"',
+                        fingers=("index", "thumb"))
     r = ws.mfm("run", *args, "tactile.presses", timeout=600)
     folder = ws.root / "data_raw" / "tactile" / "presses-sim"
     assert sorted(p.name for p in folder.glob("*.mcap")) == ["index.mcap", "thumb.mcap"]
