@@ -6,7 +6,7 @@ import signal
 import time
 
 import pytest
-from conftest import TOY, TOY_PARAMS, Workspace, require
+from conftest import REPO, TOY, TOY_PARAMS, Workspace, require
 
 SCORE = """
     import time
@@ -172,3 +172,32 @@ def test_the_same_sweep_on_a_dask_local_cluster_gives_the_same_results(sws):
         cluster.close()
     dask = {r["variant"]: r["objective"] for r in _results(sws, "toy-grid-dask")}
     assert dask == local
+
+
+def test_every_shipped_sweep_loads_and_sweeps_keys_params_toml_has():
+    """sweeps/*.toml: each spec parses, and every swept or fixed key names a param of the
+    project's params.toml (a renamed param would otherwise fail only hours into a sweep)."""
+    import tomllib
+
+    from pipeline.sweep import Spec
+
+    params = tomllib.loads((REPO / "params.toml").read_text())
+
+    def has(key: str) -> bool:
+        node = params
+        for part in key.split("."):
+            if not isinstance(node, dict) or part not in node:
+                return False
+            node = node[part]
+        return True
+
+    specs = sorted((REPO / "sweeps").glob("*.toml"))
+    assert len(specs) >= 4
+    for path in specs:
+        spec = Spec.load(path)
+        keys = [d.key for d in spec.space] + list(spec.fixed)
+        assert all(has(k) for k in keys), (path.name, [k for k in keys if not has(k)])
+        assert spec.points(), path.name
+    grid = Spec.load(REPO / "sweeps" / "sensor-nonidealities.toml").points()
+    assert len(grid) == 4 and {"tactile.sensor.drift_counts": 0.0,
+                               "tactile.sensor.pressure_coupling_counts_per_n": 0.0} in grid
