@@ -194,57 +194,81 @@ def test_sessions_and_sensors_differ():
 
 # --- non-idealities (docs/biotac-model.md, "Non-idealities"), each off at 0 -------------------
 
-WANDER = BioTacParams(drift_counts=148.0, drift_tau_s=300.0)
+RESIDUAL = BioTacParams(drift_counts=209.0)
 
 
-def unloaded(params, seed, n):
+def presses_and_rests(params, seed, presses=12, rest_s=5.0):
+    """A finger's no-contact recording (rest_s), then presses of 3 N for 1 s, each followed by
+    rest_s unloaded, streamed through one model."""
     rng = np.random.default_rng(seed)
     model = BioTacModel(SensorInstance.draw(rng), 0.0, rng, params)
-    return model.frames(np.zeros(n), np.zeros((n, 2)), np.zeros(n), np.zeros(n, bool))
+    r, p = int(rest_s * 100), 100
+    force = np.concatenate([np.zeros(r)] + [np.r_[np.full(p, 3.0), np.zeros(r)]] * presses)
+    out = model.frames(force, np.zeros((len(force), 2)), np.zeros(len(force)), force > 0)
+    rests = [slice(0, r)] + [slice(r + k * (p + r) + p, r + (k + 1) * (p + r))
+                             for k in range(presses)]
+    return out["electrodes"].astype(float), rests
 
 
-def test_an_unloaded_finger_drifts_from_an_earlier_baseline_as_real_ones_do():
+def test_an_unloaded_finger_sits_where_real_ones_do_after_contacts():
     """docs/sources.md, BioTac 3: an unloaded finger sits 50-400 counts from a baseline taken
-    earlier in the session. Ten minutes of rest: the offset of each electrode's 1 s mean after
-    5 and 10 minutes from its first second's mean; the middle half of them inside 50-400."""
+    earlier in the session. The offset of each rest after a press (its last second, past the
+    lag) from the no-contact recording's level: the middle half of them inside 50-400."""
     offsets = []
-    for seed in (21, 22, 23, 24):
-        e = unloaded(WANDER, seed, 60_000)["electrodes"].astype(float)
-        base = e[:100].mean(axis=0)
-        for t_s in (300, 600):
-            offsets.append(np.abs(e[t_s * 100 - 100:t_s * 100].mean(axis=0) - base))
+    for seed in (21, 22, 23):
+        e, rests = presses_and_rests(RESIDUAL, seed)
+        base = e[rests[0]].mean(axis=0)
+        offsets += [np.abs(e[r][-100:].mean(axis=0) - base) for r in rests[1:]]
     q25, q50, q75 = np.percentile(np.concatenate(offsets), [25, 50, 75])
-    assert 50 <= q25 and q75 <= 400 and 100 <= q50 <= 250
+    assert 50 <= q25 and q75 <= 400 and 100 <= q50 <= 200
 
 
-def test_the_wander_is_the_ornstein_uhlenbeck_process_it_states():
-    """Against the process's closed form: stationary std = drift_counts, correlation
-    exp(-lag / tau); the rest of the model unchanged (the wander is the whole difference)."""
-    p = BioTacParams(drift_counts=148.0, drift_tau_s=20.0, noise_std=0.0, drift_std_per_s=0.0)
-    off = BioTacParams(noise_std=0.0, drift_std_per_s=0.0)
-    n = 40_000                                      # 400 s = 20 tau
-    w = (unloaded(p, 5, n)["electrodes"].astype(float)
-         - unloaded(off, 5, n)["electrodes"].astype(float))       # the wander alone
-    assert np.abs(w[:, :]).max() > 100             # it is there
-    assert abs(w.std() / 148.0 - 1.0) < 0.2         # starts at 0, reaches its std in ~tau
-    lag = 2000                                      # 20 s = tau
-    x = w[5000:] - w[5000:].mean(axis=0)
-    corr = (x[lag:] * x[:-lag]).mean() / x.var()
-    assert abs(corr - math.exp(-1.0)) < 0.15
-    steps = np.diff(w, axis=0)                      # slow: under 3 counts from frame to frame
-    assert np.abs(steps).max() <= 1 + 6 * 148.0 * math.sqrt(2 * 0.01 / 20.0)
+@pytest.mark.parametrize("seed", [31, 32])
+def test_the_rests_keep_the_real_rest_noise_with_the_residual_on(seed):
+    """The offsets come with the contacts, not with time: every rest window, the no-contact
+    recording's and those between presses (past the lag), still has the real fingers' rest
+    noise (std 5.0-5.9, lag-1 0.46-0.56; docs/sources.md, BioTac 3): a drift in time fast
+    enough to reach 50-400 counts within a session would not (a random walk of that size gave
+    std 10 and lag-1 0.85 on the simulated presses' 5 s no-contact recordings)."""
+    from stages.tactile.sensor_stats import rest_figures
+
+    e, rests = presses_and_rests(RESIDUAL, seed)
+    for r in rests:
+        f = rest_figures(e[r][50:])
+        assert 5.0 <= f["rest_noise_std_counts"] <= 5.9, f
+        assert 0.40 <= f["rest_noise_lag1"] <= 0.62, f
 
 
-def test_the_session_wander_at_trial_starts_is_the_same_process():
-    from stages.tactile.sim.record import _session_wander
+def test_the_residual_is_all_that_changes_and_comes_at_releases():
+    """Against the construction: the same presses with and without it differ by a constant
+    per rest (the same offset from one release to the next press's end), zero before the first
+    release, with the skin's lag at each release; the other streams are the same."""
+    kw = {"noise_std": 0.0, "drift_std_per_s": 0.0}
+    e_on, rests = presses_and_rests(BioTacParams(drift_counts=209.0, **kw), 4, presses=4)
+    e_off, _ = presses_and_rests(BioTacParams(**kw), 4, presses=4)
+    d = e_on - e_off
+    assert np.abs(d[rests[0]]).max() == 0.0                 # pristine until the first release
+    levels = []
+    for r in rests[1:]:
+        settled = d[r][100:]                                # 1 s: past the 80 ms lag
+        assert np.abs(settled - settled[0]).max() <= 1.0    # constant (rounding)
+        levels.append(settled[0])
+    levels = np.array(levels)
+    assert np.all(np.abs(np.diff(levels, axis=0)).max(axis=1) > 30)   # a new one each release
+    assert 120 < levels.std() < 300
+    k = rests[1].start                                      # the first release: a lag, no jump
+    a = 1.0 - math.exp(-0.01 / BioTacParams().lag_tau_s)
+    np.testing.assert_allclose(d[k], a * levels[0], atol=1.0)
 
-    starts = np.arange(3000) * 10_000_000_000       # a trial every 10 s
-    (x,) = _session_wander(WANDER, np.random.default_rng(8), starts, 1)
-    assert x.shape == (3000, 19)
-    assert abs(x.std() / 148.0 - 1.0) < 0.1          # stationary from the first trial on
-    a = (x[1:] * x[:-1]).mean() / x.var()
-    assert abs(a - math.exp(-10.0 / 300.0)) < 0.02
-    assert _session_wander(BioTacParams(), np.random.default_rng(8), starts, 2) is None
+
+def test_rest_offsets_at_trial_starts():
+    from stages.tactile.sim.record import _rest_offsets
+
+    (x,) = _rest_offsets(RESIDUAL, np.random.default_rng(8), 2000, 1)
+    assert x.shape == (2000, 19) and np.all(x[0] == 0.0)     # the session starts pristine
+    assert abs(x[1:].std() / 209.0 - 1.0) < 0.05
+    assert abs(np.corrcoef(x[1:-1].ravel(), x[2:].ravel())[0, 1]) < 0.05   # memoryless
+    assert _rest_offsets(BioTacParams(), np.random.default_rng(8), 20, 2) is None
 
 
 def test_the_fluid_pressure_inflates_the_skin_over_every_electrode():

@@ -174,25 +174,26 @@ def test_files_source_refuses_to_invent_data(tmp_path):
 
 
 def test_the_non_idealities_through_the_record_stage(tiny, tmp_path):
-    """[tactile.sensor] on, the same tiny protocol: the session metadata name the
-    non-idealities, every other stream is the ideal recording's, and each trial's rest level
-    moved by the session's wander (std 148 counts: docs/biotac-model.md) while the trial's own
-    3 s baseline stays static enough for tactile.baseline (which accepts every trial)."""
+    """The contact residual on (the pressure coupling is tested on the model: it moves the
+    rest level from the first touch, which would hide the first trial's pristine start), the
+    same tiny protocol: the session metadata name the
+    non-idealities, every other stream is the ideal recording's, a session's first trial
+    starts from the pristine rest level and every later one where the previous release left it
+    (std 209 counts: docs/biotac-model.md), constant through the trial's 3 s baseline, which
+    tactile.baseline accepts for every trial."""
     import json
 
     import numpy as np
 
     on = project_workspace(tmp_path / "on")
     on.mfm("run", "tactile.baseline@ch3", "--profile", "paper", "--workers", "2", *TINY_CH3,
-           "--set", "tactile.sensor.drift_counts=148.0", "--set",
-           "tactile.sensor.pressure_coupling_counts_per_n=25.0", timeout=600)
-    shifts = []
+           "--set", "tactile.sensor.drift_counts=209.0", timeout=600)
+    first, later = [], []
     for name in ("session-01.mcap", "session-02.mcap"):
         meta_on, msgs_on, _ = _decode(on.root / "data_raw/tactile/ch3" / name)
         meta_off, msgs_off, _ = _decode(tiny.root / "data_raw/tactile/ch3" / name)
         stated = json.loads(meta_on["session"]["biotac_nonidealities"])
-        assert stated == {"drift_counts": 148.0, "drift_tau_s": 300.0,
-                          "pressure_coupling_counts_per_n": 25.0}
+        assert stated == {"drift_counts": 209.0, "pressure_coupling_counts_per_n": 0.0}
         assert "biotac_nonidealities" not in meta_off["session"]
         for topic in ("/object/wrench", "/wam/joint_states", "/trial/events"):
             a = [(t, repr(m)) for tp, t, m in msgs_on if tp == topic]
@@ -202,8 +203,10 @@ def test_the_non_idealities_through_the_record_stage(tiny, tmp_path):
             e_off = np.array([m.electrodes for tp, _, m in msgs_off if tp == f"/biotac/{side}"])
             t = np.array([lt for tp, lt, _ in msgs_on if tp == f"/biotac/{side}"])
             starts = np.flatnonzero(np.diff(t, prepend=0) > 1e9)   # each trial's first frame
-            for k in starts:                                       # its first 0.5 s: at rest
-                shifts.append((e_on[k:k + 50].astype(float) - e_off[k:k + 50]).mean(axis=0))
-    assert 100 < np.std(shifts) < 200
+            for i, k in enumerate(starts):                         # its first 0.1 s: at rest
+                shift = (e_on[k:k + 10].astype(float) - e_off[k:k + 10]).mean(axis=0)
+                (first if i == 0 else later).append(shift)
+    assert np.abs(first).max() < 3.0                  # rounding: the same pristine rest
+    assert 130 < np.std(later) < 300
     m = on.lock()["stages"]["tactile.baseline@ch3"]["metrics"]
     assert m["dropped"] == 0 and m["trials"] == 6 and m["baseline_spread_max"] < 25.0, m

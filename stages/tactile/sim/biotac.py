@@ -71,12 +71,14 @@ class BioTacParams:
     noise_lag1: float = 0.5           # correlation of one 10 ms sample with the next
     drift_std_per_s: float = 0.15
     # non-idealities a real BioTac has (docs/biotac-model.md, "Non-idealities"); 0 turns each
-    # off. Baseline wander within a session: each electrode's rest level follows its own
-    # Ornstein-Uhlenbeck process with this stationary std (counts) and time constant, so an
-    # unloaded finger drifts from a baseline taken minutes earlier by sqrt(2) x drift_counts
-    # (docs/sources.md, BioTac 3: 50-400 counts; 148 puts the median at their geometric middle)
+    # off. The rest level a contact leaves behind: when a contact ends, each electrode's rest
+    # level moves to a new offset N(0, drift_counts^2) from its pristine baseline (through the
+    # skin's lag) and stays there until the next release. docs/sources.md, BioTac 3: an unloaded
+    # finger sits 50-400 counts from a baseline taken earlier in the session, while a no-contact
+    # recording's noise holds no slow drift (std 5.0-5.9, lag-1 0.46-0.56): the offsets come with
+    # the contacts, not with time. 209 puts the median |offset| at 141, the geometric middle of
+    # 50-400, and the middle half of them inside it.
     drift_counts: float = 0.0
-    drift_tau_s: float = 300.0
     # the fluid pressure inflates the skin everywhere: counts rise on every electrode by this
     # much per newton of pressure (docs/sources.md, BioTac 3: no electrode rises by more than
     # 50 counts per N under a normal press, which bounds it)
@@ -105,9 +107,9 @@ class SensorInstance:
     tdc0: float
     tac0: float
     contact_offset_mm: np.ndarray = field(default_factory=lambda: np.zeros(2))
-    #: the electrodes' baseline wander (counts, (19,)) when the model starts: a trial that
-    #: starts minutes into a session starts where the session's drift has gone
-    drift0: np.ndarray = field(default_factory=lambda: np.zeros(N_ELECTRODES))
+    #: the rest level's offset (counts, (19,)) the sensor's last contact left: a trial that
+    #: is not the session's first starts where the previous trial's release put it
+    rest_offset: np.ndarray = field(default_factory=lambda: np.zeros(N_ELECTRODES))
 
     @classmethod
     def draw(cls, rng: np.random.Generator) -> SensorInstance:
@@ -132,7 +134,7 @@ class SensorInstance:
             tdc0=self.tdc0 + float(rng.normal(0.0, 10.0)),
             tac0=self.tac0,
             contact_offset_mm=self.contact_offset_mm.copy(),
-            drift0=self.drift0.copy(),
+            rest_offset=self.rest_offset.copy(),
         )
 
 
@@ -221,11 +223,14 @@ class BioTacModel:
         self.drift = np.zeros(N_ELECTRODES)
         # the rest noise's AR(1) state, drawn from its stationary distribution
         self.noise = rng.normal(0.0, self.p.noise_std, N_ELECTRODES)
-        # the baseline wander's state, and its own random stream (spawned, so the other
-        # streams are the same with and without it)
-        self.wander = np.array(sensor.drift0, dtype=float)
-        self.wander_rng = (np.random.default_rng(rng.bit_generator.seed_seq.spawn(1)[0])
-                           if self.p.drift_counts > 0.0 else None)
+        # the rest level a contact leaves: where it goes (target), where the lag has it, whether
+        # the last frame was in contact; its own random stream (spawned, so the other streams
+        # are the same with and without it)
+        self.residual_target = np.array(sensor.rest_offset, dtype=float)
+        self.residual = self.residual_target.copy()
+        self.was_in_contact = False
+        self.residual_rng = (np.random.default_rng(rng.bit_generator.seed_seq.spawn(1)[0])
+                             if self.p.drift_counts > 0.0 else None)
 
     def frames(self, normal_force: np.ndarray, core_shift_m: np.ndarray,
                slip_speed: np.ndarray, in_contact: np.ndarray) -> dict[str, np.ndarray]:
@@ -269,7 +274,7 @@ class BioTacModel:
         # raw counts fall as the impedance rises: a BioTac's electrodes rest at 2,000-3,300
         # counts and drop toward a few hundred under load (docs/sources.md, BioTac 3: raw values
         # span about 260-3,470), so the impedance change is baseline - raw
-        e = s.baseline + drift - change + noise + self._wander(n)
+        e = s.baseline + drift - change + noise + self._residual(contact)
         pdc = (s.pdc0 + p.fast_fraction * pdc_inst + (1 - p.fast_fraction) * slow_pdc
                + self.rng.normal(0.0, p.pdc_noise_std, n))
         burst = p.pac_counts_per_mm_s * slip * 1000.0
@@ -284,20 +289,22 @@ class BioTacModel:
         return {"electrodes": counts(e), "pdc": counts(pdc), "pac": counts(pac),
                 "tdc": counts(tdc), "tac": counts(tac)}
 
-    def _wander(self, n: int) -> np.ndarray | float:
-        """The next n frames of each electrode's baseline wander (counts, (n, 19)): an
-        Ornstein-Uhlenbeck process, x_k = a x_(k-1) + sqrt(1 - a^2) std e_k, a = exp(-dt/tau)."""
-        if self.wander_rng is None:
+    def _residual(self, contact: np.ndarray) -> np.ndarray | float:
+        """Each frame's rest-level offset (counts, (n, 19)): at every release (a frame out of
+        contact after one in contact) a new target N(0, drift_counts^2) per electrode, which
+        the level follows through the skin's lag; 0.0 when the non-ideality is off."""
+        if self.residual_rng is None:
             return 0.0
-        a = math.exp(-FRAME_S / self.p.drift_tau_s)
-        innov = self.wander_rng.normal(0.0, self.p.drift_counts * math.sqrt(1.0 - a * a),
-                                       (n, N_ELECTRODES))
-        out = np.empty((n, N_ELECTRODES))
-        x = self.wander
-        for k in range(n):
-            x = a * x + innov[k]
-            out[k] = x
-        self.wander = x
+        a = 1.0 - math.exp(-FRAME_S / self.p.lag_tau_s)
+        out = np.empty((len(contact), N_ELECTRODES))
+        target, level, was = self.residual_target, self.residual, self.was_in_contact
+        for k, now in enumerate(contact.tolist()):
+            if was and not now:
+                target = self.residual_rng.normal(0.0, self.p.drift_counts, N_ELECTRODES)
+            level = level + a * (target - level)
+            out[k] = level
+            was = now
+        self.residual_target, self.residual, self.was_in_contact = target, level, was
         return out
 
     def frame(self, normal_force: float, core_shift_m: np.ndarray, slip_speed: float,

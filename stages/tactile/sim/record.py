@@ -34,7 +34,7 @@ SENSOR_FRAMES = ("left", "right")
 FT_FRAME = "ft_sensor"
 MODEL_VERSION = "mfm-biotac-1"
 #: the BioTac model's non-idealities a recording takes from [tactile.sensor]
-SENSOR_KEYS = ("drift_counts", "drift_tau_s", "pressure_coupling_counts_per_n")
+SENSOR_KEYS = ("drift_counts", "pressure_coupling_counts_per_n")
 _TESTBEDS: dict = {}
 
 
@@ -144,12 +144,12 @@ def record(ctx) -> None:
         for spec in trials:
             starts.append(t_ns)
             t_ns += int(round((trial_duration(cfg, spec) + rec["reset_s"]) * 1e9))
-        wander = _session_wander(sensor_params, ctx.rng(f"{P}-session-{s}-drift").numpy,
-                                 np.array(starts), len(sensors))
+        rests = _rest_offsets(sensor_params, ctx.rng(f"{P}-session-{s}-drift").numpy,
+                              len(trials), len(sensors))
         jobs = []
         for i, (spec, t0) in enumerate(zip(trials, starts, strict=True)):
-            trial_sensors = (session_sensors if wander is None else tuple(
-                dataclasses.replace(x, drift0=wander[j][i])
+            trial_sensors = (session_sensors if rests is None else tuple(
+                dataclasses.replace(x, rest_offset=rests[j][i])
                 for j, x in enumerate(session_sensors)))
             jobs.append({"cfg": cfg_fields, "spec": spec, "sensors": trial_sensors,
                          "ft_bias": ft_bias, "t0_ns": t0, "sensor_params": sensor_params})
@@ -214,26 +214,21 @@ def sensor_model(ctx):
     return params, ({"biotac_nonidealities": json.dumps(t, sort_keys=True)} if on else {})
 
 
-def _session_wander(params, rng: np.random.Generator, starts_ns: np.ndarray,
-                    n_sensors: int) -> list[np.ndarray] | None:
-    """Each sensor's baseline wander (counts, (trials, 19)) at each trial's start: the same
-    Ornstein-Uhlenbeck process the model runs within a trial, sampled exactly at the session's
-    trial starts (the first from its stationary distribution); None when it is off."""
+def _rest_offsets(params, rng: np.random.Generator, n_trials: int,
+                  n_sensors: int) -> list[np.ndarray] | None:
+    """Each sensor's rest-level offset (counts, (trials, 19)) at each trial's start: the
+    session's first trial starts from the pristine baseline, every later one where the previous
+    trial's release left it (a fresh N(0, drift_counts^2) per electrode, as the model draws at a
+    release); None when the non-ideality is off."""
     from stages.tactile.sim.biotac import N_ELECTRODES
 
     if params.drift_counts <= 0.0:
         return None
-    gaps = np.diff(starts_ns, prepend=starts_ns[0]) / 1e9
     out = []
     for _ in range(n_sensors):
-        x = rng.normal(0.0, params.drift_counts, N_ELECTRODES)
-        xs = []
-        for g in gaps:
-            a = math.exp(-g / params.drift_tau_s)
-            x = a * x + rng.normal(0.0, params.drift_counts * math.sqrt(1.0 - a * a),
-                                   N_ELECTRODES)
-            xs.append(x)
-        out.append(np.array(xs))
+        x = rng.normal(0.0, params.drift_counts, (n_trials, N_ELECTRODES))
+        x[0] = 0.0
+        out.append(x)
     return out
 
 
