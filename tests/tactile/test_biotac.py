@@ -264,7 +264,7 @@ def test_the_residual_is_all_that_changes_and_comes_at_releases():
 def test_rest_offsets_at_trial_starts():
     from stages.tactile.sim.record import _rest_offsets
 
-    (x,) = _rest_offsets(RESIDUAL, np.random.default_rng(8), 2000, 1)
+    (x,) = _rest_offsets(RESIDUAL, np.random.default_rng(8), 2000, 1)   # 1,999 trials
     assert x.shape == (2000, 19) and np.all(x[0] == 0.0)     # the session starts pristine
     assert abs(x[1:].std() / 209.0 - 1.0) < 0.05
     assert abs(np.corrcoef(x[1:-1].ravel(), x[2:].ravel())[0, 1]) < 0.05   # memoryless

@@ -179,7 +179,8 @@ def test_the_non_idealities_through_the_record_stage(tiny, tmp_path):
     same tiny protocol: the session metadata name the
     non-idealities, every other stream is the ideal recording's, a session's first trial
     starts from the pristine rest level and every later one where the previous release left it
-    (std 209 counts: docs/biotac-model.md), constant through the trial's 3 s baseline, which
+    (std 209 counts: docs/biotac-model.md; the end of one trial is the start of the next),
+    constant through the trial's 3 s baseline, which
     tactile.baseline accepts for every trial."""
     import json
 
@@ -188,7 +189,7 @@ def test_the_non_idealities_through_the_record_stage(tiny, tmp_path):
     on = project_workspace(tmp_path / "on")
     on.mfm("run", "tactile.baseline@ch3", "--profile", "paper", "--workers", "2", *TINY_CH3,
            "--set", "tactile.sensor.drift_counts=209.0", timeout=600)
-    first, later = [], []
+    first, later, ends = [], [], []
     for name in ("session-01.mcap", "session-02.mcap"):
         meta_on, msgs_on, _ = _decode(on.root / "data_raw/tactile/ch3" / name)
         meta_off, msgs_off, _ = _decode(tiny.root / "data_raw/tactile/ch3" / name)
@@ -203,10 +204,15 @@ def test_the_non_idealities_through_the_record_stage(tiny, tmp_path):
             e_off = np.array([m.electrodes for tp, _, m in msgs_off if tp == f"/biotac/{side}"])
             t = np.array([lt for tp, lt, _ in msgs_on if tp == f"/biotac/{side}"])
             starts = np.flatnonzero(np.diff(t, prepend=0) > 1e9)   # each trial's first frame
+            d = e_on.astype(float) - e_off
             for i, k in enumerate(starts):                         # its first 0.1 s: at rest
-                shift = (e_on[k:k + 10].astype(float) - e_off[k:k + 10]).mean(axis=0)
+                shift = d[k:k + 10].mean(axis=0)
                 (first if i == 0 else later).append(shift)
+                if i:                  # where the previous trial's release left it: its end
+                    ends.append((d[k - 5:k].mean(axis=0), shift))
     assert np.abs(first).max() < 3.0                  # rounding: the same pristine rest
     assert 130 < np.std(later) < 300
+    for end, start in ends:                  # the same offset, but for the last of the lag
+        assert np.corrcoef(end, start)[0, 1] > 0.99 and np.abs(end - start).max() < 40
     m = on.lock()["stages"]["tactile.baseline@ch3"]["metrics"]
     assert m["dropped"] == 0 and m["trials"] == 6 and m["baseline_spread_max"] < 25.0, m

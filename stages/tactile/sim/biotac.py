@@ -110,6 +110,9 @@ class SensorInstance:
     #: the rest level's offset (counts, (19,)) the sensor's last contact left: a trial that
     #: is not the session's first starts where the previous trial's release put it
     rest_offset: np.ndarray = field(default_factory=lambda: np.zeros(N_ELECTRODES))
+    #: where the next release puts it (counts, (19,)), when a recording chains its trials (the
+    #: next trial starts there); None: the model draws it
+    rest_after: np.ndarray | None = None
 
     @classmethod
     def draw(cls, rng: np.random.Generator) -> SensorInstance:
@@ -135,6 +138,7 @@ class SensorInstance:
             tac0=self.tac0,
             contact_offset_mm=self.contact_offset_mm.copy(),
             rest_offset=self.rest_offset.copy(),
+            rest_after=None if self.rest_after is None else self.rest_after.copy(),
         )
 
 
@@ -229,6 +233,7 @@ class BioTacModel:
         self.residual_target = np.array(sensor.rest_offset, dtype=float)
         self.residual = self.residual_target.copy()
         self.was_in_contact = False
+        self.next_rest = None if sensor.rest_after is None else np.array(sensor.rest_after, float)
         self.residual_rng = (np.random.default_rng(rng.bit_generator.seed_seq.spawn(1)[0])
                              if self.p.drift_counts > 0.0 else None)
 
@@ -300,7 +305,10 @@ class BioTacModel:
         target, level, was = self.residual_target, self.residual, self.was_in_contact
         for k, now in enumerate(contact.tolist()):
             if was and not now:
-                target = self.residual_rng.normal(0.0, self.p.drift_counts, N_ELECTRODES)
+                if self.next_rest is not None:          # the recording's chain, once
+                    target, self.next_rest = self.next_rest, None
+                else:
+                    target = self.residual_rng.normal(0.0, self.p.drift_counts, N_ELECTRODES)
             level = level + a * (target - level)
             out[k] = level
             was = now

@@ -145,11 +145,11 @@ def record(ctx) -> None:
             starts.append(t_ns)
             t_ns += int(round((trial_duration(cfg, spec) + rec["reset_s"]) * 1e9))
         rests = _rest_offsets(sensor_params, ctx.rng(f"{P}-session-{s}-drift").numpy,
-                              len(trials), len(sensors))
+                              len(trials) + 1, len(sensors))
         jobs = []
         for i, (spec, t0) in enumerate(zip(trials, starts, strict=True)):
             trial_sensors = (session_sensors if rests is None else tuple(
-                dataclasses.replace(x, rest_offset=rests[j][i])
+                dataclasses.replace(x, rest_offset=rests[j][i], rest_after=rests[j][i + 1])
                 for j, x in enumerate(session_sensors)))
             jobs.append({"cfg": cfg_fields, "spec": spec, "sensors": trial_sensors,
                          "ft_bias": ft_bias, "t0_ns": t0, "sensor_params": sensor_params})
@@ -214,19 +214,19 @@ def sensor_model(ctx):
     return params, ({"biotac_nonidealities": json.dumps(t, sort_keys=True)} if on else {})
 
 
-def _rest_offsets(params, rng: np.random.Generator, n_trials: int,
+def _rest_offsets(params, rng: np.random.Generator, n: int,
                   n_sensors: int) -> list[np.ndarray] | None:
-    """Each sensor's rest-level offset (counts, (trials, 19)) at each trial's start: the
-    session's first trial starts from the pristine baseline, every later one where the previous
-    trial's release left it (a fresh N(0, drift_counts^2) per electrode, as the model draws at a
-    release); None when the non-ideality is off."""
+    """Each sensor's rest-level offsets (counts, (n, 19)) along a session: row i is where trial
+    i starts and row i + 1 where its release puts the level (a fresh N(0, drift_counts^2) per
+    electrode, as the model draws at a release), so each trial starts where the previous one's
+    release left it; row 0, the session's start, is the pristine baseline. None when off."""
     from stages.tactile.sim.biotac import N_ELECTRODES
 
     if params.drift_counts <= 0.0:
         return None
     out = []
     for _ in range(n_sensors):
-        x = rng.normal(0.0, params.drift_counts, (n_trials, N_ELECTRODES))
+        x = rng.normal(0.0, params.drift_counts, (n, N_ELECTRODES))
         x[0] = 0.0
         out.append(x)
     return out

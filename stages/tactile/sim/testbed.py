@@ -267,7 +267,8 @@ class Testbed:
         for s in sensors:
             inst = SensorInstance(s.baseline, s.gain, s.pdc0, s.pac0, s.tdc0, s.tac0,
                                   s.contact_offset_mm
-                                  + rng.normal(0.0, cfg.contact_scatter_mm, 2), s.rest_offset)
+                                  + rng.normal(0.0, cfg.contact_scatter_mm, 2), s.rest_offset,
+                                  s.rest_after)
             models.append(BioTacModel(inst, phi, np.random.default_rng(rng.integers(2**63)),
                                       sensor_params))
         skins = [SkinContact(cfg.skin), SkinContact(cfg.skin)]
