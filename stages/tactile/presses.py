@@ -421,12 +421,15 @@ def evaluate(force: np.ndarray, reference: np.ndarray, contact: np.ndarray, *,  
 
 def evaluate_finger(log: PressLog, finger: str, estimate, *, min_force_n: float,
                     pdc_gate: float, min_contacts: int, sign_margin_deg: float,
-                    min_sensitivity: float = MIN_SENSITIVITY, drift_counts: float = DRIFT_COUNTS
-                    ) -> dict:
+                    min_sensitivity: float = MIN_SENSITIVITY, drift_counts: float = DRIFT_COUNTS,
+                    frames: Frames | None = None, tip: np.ndarray | None = None) -> dict:
     """One finger of a press recording, every decision said: its tares, gate, split, sign,
     the checks (responds to the force; no-contact recording plausible) and the errors.
-    ``estimate(tared_electrodes, tared_pdc_or_None) -> (n, 3)`` is the network."""
-    fr = contact_frames(log, finger, min_force_n, pdc_gate, drift_counts)
+    ``estimate(tared_electrodes, tared_pdc_or_None) -> (n, 3)`` is the network; ``frames``
+    and ``tip``: the finger's :func:`contact_frames` and :func:`on_tip`, when the caller has
+    them already (the press stage computes them once for this and :func:`sensor_figures`)."""
+    fr = frames if frames is not None else contact_frames(log, finger, min_force_n, pdc_gate,
+                                                          drift_counts)
     res: dict = {"gate": fr.gate, "tares": fr.tares, "frames": len(fr.reference),
                  "contacts": sum(c["finger"] == finger for c in log.contacts)}
     notes, warnings = list(fr.notes), []
@@ -457,7 +460,7 @@ def evaluate_finger(log: PressLog, finger: str, estimate, *, min_force_n: float,
     res.update(evaluate(force, fr.reference, fr.contact, min_contacts=min_contacts,
                         sign_margin_deg=sign_margin_deg,
                         sign_stated=log.meta.get("ft_sign", "applied"),
-                        tip=on_tip(fr.electrodes)))
+                        tip=on_tip(fr.electrodes) if tip is None else tip))
     res["notes"] = notes + res.pop("notes", [])
     res["warnings"] = warnings
     return res
@@ -471,19 +474,21 @@ def on_tip(tared: np.ndarray) -> np.ndarray:
     return contact_point(tared)[:, 0] > 0 if len(tared) else np.zeros(0, bool)
 
 
-def sensor_figures(log: PressLog, finger: str, *, min_force_n: float, pdc_gate: float) -> dict:
+def sensor_figures(log: PressLog, finger: str, *, min_force_n: float, pdc_gate: float,
+                   frames: Frames | None = None, tip: np.ndarray | None = None) -> dict:
     """The finger's figures of docs/sources.md, BioTac 3 (stages/tactile/sensor_stats.py) on
     its usable contact frames (tared and gated as the network's are), with the share of those
-    frames on the tip; a figure the recording cannot give is None."""
+    frames on the tip; a figure the recording cannot give is None. ``frames``, ``tip``: as
+    for :func:`evaluate_finger`."""
     from stages.tactile.sensor_stats import finger_statistics
 
-    fr = contact_frames(log, finger, min_force_n, pdc_gate)
+    fr = frames if frames is not None else contact_frames(log, finger, min_force_n, pdc_gate)
     nc = log.no_contact.get(finger)
     stats = finger_statistics(log.frames[finger]["electrodes"],
                               None if nc is None else nc["electrodes"], fr.electrodes,
                               fr.reference, fr.contact)
     out = {k: (float(v) if np.isfinite(v) else None) for k, v in stats.items()}
-    tip = on_tip(fr.electrodes)
+    tip = on_tip(fr.electrodes) if tip is None else tip
     out["frames"] = len(tip)
     out["tip_fraction"] = float(tip.mean()) if len(tip) else None
     return out

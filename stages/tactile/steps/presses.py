@@ -40,7 +40,13 @@ def evaluate_recording(path, model, p: dict, log_to) -> dict:
     """One press recording: every finger's network errors (when ``model``) and figures."""
     from stages.logs.reader import LogError
     from stages.tactile.force_net import estimate_forces
-    from stages.tactile.presses import evaluate_finger, read_presses, sensor_figures
+    from stages.tactile.presses import (
+        contact_frames,
+        evaluate_finger,
+        on_tip,
+        read_presses,
+        sensor_figures,
+    )
 
     try:
         log = read_presses(path)
@@ -52,13 +58,16 @@ def evaluate_recording(path, model, p: dict, log_to) -> dict:
            "force_level": log.rest_level[1], "fingers": {}}
     kw = dict(min_force_n=p["min_force_n"], pdc_gate=p["pdc_gate"])
     for finger in log.fingers:
+        fr = contact_frames(log, finger, **kw)          # once, for the network and the figures
+        tip = on_tip(fr.electrodes)
         if model is not None:
             res = evaluate_finger(
                 log, finger, lambda e, _pdc, net=model: estimate_forces(net, e.astype("float32")),
-                min_contacts=p["min_contacts"], sign_margin_deg=p["sign_margin_deg"], **kw)
+                min_contacts=p["min_contacts"], sign_margin_deg=p["sign_margin_deg"],
+                frames=fr, tip=tip, **kw)
         else:
             res = {"note": "not evaluated: no ICRA 2019 checkpoint", "warnings": []}
-        res["sensor"] = sensor_figures(log, finger, **kw)
+        res["sensor"] = sensor_figures(log, finger, frames=fr, tip=tip, **kw)
         rec["fingers"][finger] = res
         for w in res["warnings"]:
             log_to.warning("%s %s", path.name, w)
