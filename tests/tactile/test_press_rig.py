@@ -157,8 +157,9 @@ def test_every_real_figure_is_computed(session):
 
 def press_ws(tmp_path, *extra: str, presses: int = 5, fingers: tuple[str, ...] = ("index",)):
     ws = project_workspace(tmp_path / "ws")
-    args = ("--profile", "smoke", "--set", f"tactile.protocol.presses.fingers={list(fingers)!r}"
-            .replace("'", '"'), "--set", f"tactile.protocol.presses.presses={presses}", *extra)
+    args = ("--profile", "smoke", "--set",
+            f"tactile.protocol.presses.fingers={json.dumps(list(fingers))}",
+            "--set", f"tactile.protocol.presses.presses={presses}", *extra)
     return ws, args
 
 

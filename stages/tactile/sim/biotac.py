@@ -268,9 +268,9 @@ class BioTacModel:
             slow[k], slow_pdc[k], noise[k] = y, yp, z
         self.slow, self.slow_pdc, self.noise = y, yp, z
         change = p.fast_fraction * inst + (1.0 - p.fast_fraction) * slow
-        pdc_change = p.fast_fraction * pdc_inst + (1 - p.fast_fraction) * slow_pdc
         if p.pressure_coupling_counts_per_n:
-            # the pressure's force (N): counts x Pa per count x the area it acts on
+            # the pressure's force (N): its PDC change (as below) x Pa per count x the area
+            pdc_change = p.fast_fraction * pdc_inst + (1 - p.fast_fraction) * slow_pdc
             change = change - (p.pressure_coupling_counts_per_n * s.gain[None, :]
                                * (pdc_change * p.pdc_pa_per_count * p.pdc_area_m2)[:, None])
         steps = self.rng.normal(0.0, p.drift_std_per_s * math.sqrt(FRAME_S), (n, N_ELECTRODES))
