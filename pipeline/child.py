@@ -28,6 +28,7 @@ from pathlib import Path
 from typing import Any
 
 from .errors import MFMError
+from .jobserver import Tokens
 from .process import die_with_parent, limit_threads, pin_isa
 from .registry import Stage
 
@@ -53,6 +54,7 @@ class Job:
     executor: str | None
     workers: int
     engine_pid: int
+    tokens: Tokens | None = None            # the run's core budget (pipeline/jobserver.py)
 
 
 class _Tee:
@@ -156,6 +158,7 @@ def child_main(conn: Any, job: Job) -> None:
         log=log,
         executor_url=job.executor,
         workers=job.workers,
+        tokens=job.tokens,
     )
     result: dict[str, Any]
     try:

@@ -35,13 +35,16 @@ def _parser() -> argparse.ArgumentParser:
                    help="rerun the targets even if up to date (a recording stage only when named)")
     r.add_argument("--downstream", action="store_true", help="also every stage that needs a target")
     r.add_argument("--dry-run", action="store_true", help="say what would run and why")
-    r.add_argument("-j", "--jobs", type=int, default=1, help="independent stages run at once")
+    r.add_argument("-j", "--jobs", type=int, default=None,
+                   help="the run's core budget, shared by stages and their ctx.map workers "
+                        "(default: CPU count; 1 runs one thing at a time)")
     r.add_argument("-k", "--keep-going", action="store_true",
                    help="after a failure, finish the stages that do not depend on it")
     r.add_argument("--executor", default=None,
                    help="where ctx.map fans out: process (default) or dask://HOST:PORT")
     r.add_argument("--workers", type=int, default=None,
-                   help="processes for ctx.map (default: CPU count)")
+                   help="most ctx.map processes one stage runs at once (default: CPU count; "
+                        "--jobs bounds all of them together)")
     r.add_argument("--checksum", action="store_true",
                    help="rehash every file instead of trusting unchanged (inode, mtime, size)")
 
@@ -64,7 +67,7 @@ def _parser() -> argparse.ArgumentParser:
     v = sub.add_parser("verify", help="recompute in a scratch workspace and compare with the lock")
     v.add_argument("targets", nargs="*")
     v.add_argument("-C", "--workspace", type=Path, default=None)
-    v.add_argument("-j", "--jobs", type=int, default=1)
+    v.add_argument("-j", "--jobs", type=int, default=None, help="the core budget, as for run")
     v.add_argument("--executor", default=None)
     v.add_argument("--workers", type=int, default=None)
     v.add_argument("--keep", action="store_true", help="keep the scratch workspace")
@@ -122,7 +125,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     eng = _engine(args, lock_defaults=True, executor=args.executor, workers=args.workers,
                   checksum=args.checksum)
     print(_profile_line(args, eng), file=sys.stderr)
-    rep = eng.run(args.targets, jobs=max(1, args.jobs), force=args.force,
+    rep = eng.run(args.targets, jobs=args.jobs, force=args.force,
                   downstream=args.downstream, keep_going=args.keep_going, dry_run=args.dry_run)
     if not args.dry_run:
         w = max([len(o.name) for o in rep.outcomes] + [5])
@@ -216,7 +219,7 @@ def cmd_show(args: argparse.Namespace) -> int:
 def cmd_verify(args: argparse.Namespace) -> int:
     from .verify import verify
 
-    ok, lines = verify(_layout(args), args.targets, jobs=max(1, args.jobs),
+    ok, lines = verify(_layout(args), args.targets, jobs=args.jobs,
                        executor=args.executor, workers=args.workers, keep=args.keep)
     print("\n".join(lines))
     equiv = any(ln.startswith("equiv ") for ln in lines)

@@ -8,7 +8,6 @@ import logging
 import os
 import sys
 import time
-from collections import deque
 from collections.abc import Callable, Iterable, Iterator, Mapping
 from concurrent.futures import Executor
 from dataclasses import dataclass
@@ -16,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from .errors import MFMError
+from .jobserver import Tokens
 
 _END = object()
 
@@ -133,6 +133,7 @@ class Context:
         executor_url: str | None = None,
         workers: int = 1,
         upstream: dict[str, dict[str, Any] | None] | None = None,
+        tokens: Tokens | None = None,
     ):
         self.name = name
         self.item = item
@@ -148,6 +149,8 @@ class Context:
         self.log = log
         self.executor_url = executor_url
         self.workers = workers
+        #: the run's core budget as this stage sees it (no budget: up to ``workers`` at once)
+        self.tokens = tokens or Tokens(None, -1)
         self.threads: int = int(params.get("threads", 1))
         self._metrics: dict[str, Any] = {}
         self._executor: Executor | None = None
@@ -268,26 +271,59 @@ class Context:
                     )
                 ex = self.executor()
                 window = window or 4 * max(1, self.workers)
-                pending: deque[Any] = deque()
-                it = iter(items)
-                done = 0
-                for x in it:
-                    pending.append(ex.submit(_call_by_name, str(self.root), module, qualname, x))
-                    if len(pending) >= window:
-                        break
-                while pending:
-                    result = pending.popleft().result()
-                    nxt = next(it, _END)
-                    if nxt is not _END:
-                        pending.append(
-                            ex.submit(_call_by_name, str(self.root), module, qualname, nxt))
-                    done += 1
+                for done, result in enumerate(
+                        self._fan_out(ex, module, qualname, items, window), 1):
                     bar.update()
                     next_log = self._progress(label, done, len(items), t0, next_log)
                     yield result
         finally:
             bar.close()
         self.log.info("%s: %d items done in %.1f s", label, len(items), time.perf_counter() - t0)
+
+    def _fan_out(self, ex: Executor, module: str, qualname: str, items: list[Any],
+                 window: int) -> Iterator[Any]:
+        """The calls of :meth:`imap` on the executor, results in input order.
+
+        With the local executor the first call in flight runs on the stage's own core token
+        and each further one on a token taken from the run's budget (pipeline/jobserver.py);
+        a token no call of this stage runs on goes back at once. A Dask cluster brings its own
+        cores: there every call up to ``window`` is in flight."""
+        from concurrent.futures import FIRST_COMPLETED
+        from concurrent.futures import wait as wait_futures
+
+        tokens = self.tokens
+        local = self.executor_url in (None, "", "process", "local")
+        limit = min(self.workers, window) if local else window
+        running: dict[Any, int] = {}
+        ready: dict[int, Any] = {}
+        extra = nxt = done = 0
+        try:
+            while done < len(items):
+                while nxt < len(items) and len(running) + len(ready) < window:
+                    if local and len(running) >= 1 + extra:
+                        if len(running) >= limit or not tokens.take():
+                            break
+                        extra += 1
+                    running[ex.submit(_call_by_name, str(self.root), module, qualname,
+                                      items[nxt])] = nxt
+                    nxt += 1
+                surplus = extra - max(0, len(running) - 1)
+                if surplus > 0:
+                    tokens.give(surplus)
+                    extra -= surplus
+                if done in ready:
+                    result = ready.pop(done)
+                    done += 1
+                    yield result
+                    continue
+                can_grow = (local and nxt < len(items) and len(running) < limit
+                            and len(running) + len(ready) < window)
+                finished, _ = wait_futures(list(running), timeout=0.2 if can_grow else None,
+                                           return_when=FIRST_COMPLETED)
+                for f in finished:
+                    ready[running.pop(f)] = f.result()
+        finally:
+            tokens.give(extra)
 
     def _progress(self, label: str, done: int, total: int, t0: float, next_log: float) -> float:
         """A log line at every 10 %, with the ETA (the terminal has the live bar)."""

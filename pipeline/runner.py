@@ -460,7 +460,7 @@ class Engine:
         self,
         targets: list[str] | None = None,
         *,
-        jobs: int = 1,
+        jobs: int | None = None,
         force: bool = False,
         downstream: bool = False,
         keep_going: bool = False,
@@ -469,7 +469,9 @@ class Engine:
     ) -> RunReport:
         """Bring ``targets`` (default: everything) up to date.
 
-        ``force`` reruns the targets themselves; a recording stage is re-recorded only when it
+        ``jobs`` is the run's core budget (default: the CPU count), shared by the stage
+        processes and their ``ctx.map`` calls (pipeline/jobserver.py). ``force`` reruns the
+        targets themselves; a recording stage is re-recorded only when it
         is named exactly. ``only`` (used by verify) runs just those stages and treats every
         other stage's outputs as given in ``outputs_hash``/``input_dirs``.
         """
@@ -484,7 +486,8 @@ class Engine:
         with RunLock(self.layout, echo=self.echo), stop_on_signals():
             if not dry_run and self.layout.tmp.exists():
                 make_writable_and_remove(self.layout.tmp)  # left by a killed run: never trusted
-            return Scheduler(self, names, forced, jobs, keep_going, dry_run).run(t0)
+            budget = max(1, jobs or os.cpu_count() or 1)
+            return Scheduler(self, names, forced, budget, keep_going, dry_run).run(t0)
 
     def eta(self, names: list[str]) -> str:
         prev = [self.lock["stages"].get(n, {}).get("wall_time_s") for n in names]

@@ -1,7 +1,9 @@
 """The scheduler: which stage starts next, the stage processes, and what became of each.
 
-A stage starts once every input it needs from this run is finished; up to ``jobs`` stages run
-at once, each in a forked process (pipeline/child.py) writing into artifacts/tmp/. Restores and
+A stage starts once every input it needs from this run is finished and a core token of the
+run's budget is free (``jobs`` tokens, shared with the stages' ``ctx.map`` calls:
+pipeline/jobserver.py); each runs in a forked process (pipeline/child.py) writing into
+artifacts/tmp/. Restores and
 up-to-date stages are decided on the spot. A failure stops new starts (unless ``keep_going``)
 and skips what depends on it. Ctrl-C, SIGTERM or SIGHUP kill the running stages and remove
 their partial outputs.
@@ -22,6 +24,7 @@ from typing import TYPE_CHECKING, Any
 
 from .child import Job, child_main, preload
 from .errors import MFMError
+from .jobserver import Jobserver, Tokens
 from .states import Decision, Outcome, Result, RunReport, State
 from .workspace import make_writable_and_remove
 
@@ -33,15 +36,18 @@ if TYPE_CHECKING:  # the engine is above this module: typed against, never impor
 class Running:
     """A stage process and what the engine needs when it ends."""
 
-    __slots__ = ("name", "proc", "tmp", "decision", "started", "conn")
+    __slots__ = ("name", "proc", "tmp", "decision", "started", "conn", "slot")
 
-    def __init__(self, name: str, proc: Any, tmp: Path, decision: Decision, conn: Any):
+    def __init__(self, name: str, proc: Any, tmp: Path, decision: Decision, conn: Any,
+                 slot: int):
         self.name, self.proc, self.tmp, self.decision, self.conn = name, proc, tmp, decision, conn
+        self.slot = slot
         self.started = time.perf_counter()
 
 
-def spawn(engine: Engine, st: Stage, d: Decision) -> Running:
-    """Start ``st`` in a forked child process writing into a fresh folder under artifacts/tmp."""
+def spawn(engine: Engine, st: Stage, d: Decision, tokens: Tokens) -> Running:
+    """Start ``st`` in a forked child process writing into a fresh folder under artifacts/tmp,
+    holding the core token of ``tokens``' slot."""
     import multiprocessing
 
     assert d.key is not None
@@ -55,13 +61,13 @@ def spawn(engine: Engine, st: Stage, d: Decision) -> Running:
               upstream={u: engine.upstream_record(u) for u in st.upstream},
               deps=engine.dep_paths(st), profile=engine.params.profile,
               log=engine.layout.log(st.name), key=d.key, executor=engine.executor,
-              workers=engine.workers, engine_pid=os.getpid())
+              workers=engine.workers, engine_pid=os.getpid(), tokens=tokens)
     ctx = multiprocessing.get_context("fork")
     parent_conn, child_conn = ctx.Pipe(duplex=False)
     proc = ctx.Process(target=child_main, args=(child_conn, job), name=f"mfm:{st.name}")
     proc.start()
     child_conn.close()
-    return Running(st.name, proc, tmp, d, parent_conn)
+    return Running(st.name, proc, tmp, d, parent_conn, tokens.slot)
 
 
 class Scheduler:
@@ -77,6 +83,8 @@ class Scheduler:
         self.failed: list[str] = []
         self.stop = False
         self.counter = 0
+        self.tokens = Jobserver(jobs)
+        self.free_slots = list(range(jobs))
 
     def run(self, t0: float) -> RunReport:
         preload()  # once here, not in every forked stage process
@@ -106,7 +114,8 @@ class Scheduler:
                 if self.stop:
                     self._skip_pending("run stopped")
                 continue
-            for sentinel in wait_for(list(self.running)):
+            # a token a stage's map gives back wakes nothing: look again four times a second
+            for sentinel in wait_for(list(self.running), timeout=0.25 if self.pending else None):
                 self._reap(self.running.pop(sentinel))
 
     def _skip_pending(self, why: str) -> None:
@@ -140,16 +149,21 @@ class Scheduler:
                                               detail="an input will rerun")
                 self.eng.echo(f"would run     {name}: an input will rerun")
                 continue
-            if len(self.running) >= self.jobs:
+            slot = self.free_slots[0] if self.free_slots else None
+            if slot is None or not (self.dry_run or self.tokens.take(slot)):
                 break
             self.pending.remove(name)
             self.counter += 1
-            self._take(st)
+            if self._take(st, slot):
+                self.free_slots.pop(0)
+            elif not self.dry_run:
+                self.tokens.give(slot)
             launched = True
         return launched
 
-    def _take(self, st: Stage) -> None:
-        """Decide ``st`` and act on it: nothing, a restore, a dry-run line, or a process."""
+    def _take(self, st: Stage, slot: int) -> bool:
+        """Decide ``st`` and act on it: nothing, a restore, a dry-run line, or a process on
+        ``slot``'s token (True: the process holds it now)."""
         eng, name = self.eng, st.name
         d = eng.decide(st, force=name in self.forced)
         eng.record(d)
@@ -158,31 +172,34 @@ class Scheduler:
             self.outcomes[name] = Outcome(name, Result(d.state), detail=why)
             if st.recording and not self.dry_run:
                 eng.record_frozen(st, d)
-            return
+            return False
         if self.dry_run:
             verb = Result.WOULD_RESTORE if d.state == State.RESTORE else Result.WOULD_RUN
             self.outcomes[name] = Outcome(name, verb, detail=why)
             eng.echo(f"{verb:13} {name}: {why}")
-            return
+            return False
         total = len(self.names)
         if d.state == State.RESTORE:
             try:
                 self.outcomes[name] = eng.restore(st, d)
             except (MFMError, OSError) as e:
                 self._fail(name, 0.0, f"could not restore it: {_what(e)}")
-                return
+                return False
             eng.echo(f"[{self.counter}/{total}] restored {name} from the run-cache")
-            return
+            return False
         eng.echo(f"[{self.counter}/{total}] running {name}: {why}"
                  f"{eng.eta(self.pending + [name])}")
-        r = spawn(eng, st, d)
+        r = spawn(eng, st, d, Tokens(self.tokens, slot))
         self.running[r.proc.sentinel] = r
+        return True
 
     def _reap(self, r: Running) -> None:
         """A stage process ended: store its outputs, or record the failure."""
         eng, name = self.eng, r.name
         r.proc.join()
         wall = time.perf_counter() - r.started
+        self.tokens.reclaim(r.slot)  # its own and any its map still held, however it ended
+        self.free_slots = sorted([*self.free_slots, r.slot])
         result: dict[str, Any] = {}
         try:
             if r.conn.poll():

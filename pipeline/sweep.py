@@ -218,7 +218,7 @@ def run_variant(job: dict[str, Any]) -> dict[str, Any]:
     try:
         eng = Engine(layout, profile=job["profile"], overrides=overrides,
                      executor=job.get("executor"), workers=job.get("workers"), echo=echo)
-        rep = eng.run([job["target"]], jobs=1)
+        rep = eng.run([job["target"]], jobs=job.get("workers"))
         ran = sorted(o.name for o in rep.outcomes if o.result == Result.RAN)
         if not rep.ok:
             return {"id": job["id"], "status": "failed", "objective": None, "ran": ran,

@@ -43,7 +43,7 @@ def verify(
     layout: Layout,
     targets: list[str] | None = None,
     *,
-    jobs: int = 1,
+    jobs: int | None = None,
     executor: str | None = None,
     workers: int | None = None,
     keep: bool = False,

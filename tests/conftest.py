@@ -7,6 +7,7 @@ import os
 import subprocess
 import sys
 import textwrap
+import time
 from pathlib import Path
 
 import pytest
@@ -389,3 +390,49 @@ def toy(root: Path) -> Workspace:
         w.write(rel, text)
     w.params(TOY_PARAMS)
     return w
+
+
+# --- processes a test starts and must see end ----------------------------------------------
+
+#: A toy stage whose map naps (MFM_NAP seconds) in two pool workers; each process leaves its pid
+#: in MFM_PIDS (stage-<pid>, worker-<pid>), so a test can check they all end.
+SLOW = """
+    import os, time
+    from pathlib import Path
+    from pipeline import stage
+
+    def nap(i):
+        Path(os.environ["MFM_PIDS"], f"worker-{os.getpid()}").write_text("")
+        time.sleep(float(os.environ.get("MFM_NAP", "60")))
+        return i
+
+    @stage("slow", outputs=["done.txt"])
+    def slow(ctx):
+        Path(os.environ["MFM_PIDS"], f"stage-{os.getpid()}").write_text("")
+        ctx.map(nap, [1, 2])
+        (ctx.out / "done.txt").write_text("finished")
+
+    @stage("quick", outputs=["q.txt"])
+    def quick(ctx):
+        (ctx.out / "q.txt").write_text("q")
+"""
+
+
+def alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    try:  # a zombie is dead for our purpose
+        return Path(f"/proc/{pid}/stat").read_text().split()[2] != "Z"
+    except OSError:
+        return False
+
+
+def all_gone(pids: list[int], within: float = 15.0) -> bool:
+    deadline = time.time() + within
+    while time.time() < deadline:
+        if not any(alive(p) for p in pids):
+            return True
+        time.sleep(0.1)
+    return False

@@ -281,7 +281,7 @@ def test_failing_stage_leaves_nothing_and_next_run_completes(failing, mode):
     ws.mfm("run", "base")
     lock0, cache0 = _snapshot(ws)
     ws.write("toy/mode", mode)
-    r = ws.mfm("run", check=False)
+    r = ws.mfm("run", "--jobs", "1", check=False)  # `independent` would run beside it
     assert r.returncode == 1
     assert "stage flaky failed" in r.stderr and "flaky.log" in r.stderr
     if mode == "raise":

@@ -14,7 +14,9 @@ from pathlib import Path
 import pytest
 from conftest import (
     REPO,
+    SLOW,
     Workspace,
+    all_gone,
     project_workspace,
 )
 
@@ -107,39 +109,6 @@ def test_range_specs_against_hand_worked_cases(tmp_path):
 
 # -- the run lock, killed runs and signals -------------------------------------------------------
 
-SLOW = """
-    import os, time
-    from pathlib import Path
-    from pipeline import stage
-
-    def nap(i):
-        Path(os.environ["MFM_PIDS"], f"worker-{os.getpid()}").write_text("")
-        time.sleep(float(os.environ.get("MFM_NAP", "60")))
-        return i
-
-    @stage("slow", outputs=["done.txt"])
-    def slow(ctx):
-        Path(os.environ["MFM_PIDS"], f"stage-{os.getpid()}").write_text("")
-        ctx.map(nap, [1, 2])
-        (ctx.out / "done.txt").write_text("finished")
-
-    @stage("quick", outputs=["q.txt"])
-    def quick(ctx):
-        (ctx.out / "q.txt").write_text("q")
-"""
-
-
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    try:  # a zombie is dead for our purpose
-        return Path(f"/proc/{pid}/stat").read_text().split()[2] != "Z"
-    except OSError:
-        return False
-
-
 def _start_slow(ws: Workspace, pids: Path, nap: float = 60, preexec=None):
     import subprocess
     import sys
@@ -149,7 +118,8 @@ def _start_slow(ws: Workspace, pids: Path, nap: float = 60, preexec=None):
     ws.params("")
     pids.mkdir()
     env = {**os.environ, "PYTHONPATH": str(REPO), "MFM_PIDS": str(pids), "MFM_NAP": str(nap)}
-    proc = subprocess.Popen([sys.executable, "-m", "pipeline", "run", "slow", "--workers", "2"],
+    proc = subprocess.Popen([sys.executable, "-m", "pipeline", "run", "slow", "--workers", "2",
+                             "--jobs", "2"],
                             cwd=ws.root, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True, start_new_session=True, preexec_fn=preexec)
     deadline = time.time() + 60
@@ -157,15 +127,6 @@ def _start_slow(ws: Workspace, pids: Path, nap: float = 60, preexec=None):
         assert time.time() < deadline and proc.poll() is None, proc.communicate()
         time.sleep(0.1)
     return proc, [int(p.name.split("-")[1]) for p in pids.iterdir()]
-
-
-def _all_gone(pids: list[int], within: float = 15.0) -> bool:
-    deadline = time.time() + within
-    while time.time() < deadline:
-        if not any(_alive(p) for p in pids):
-            return True
-        time.sleep(0.1)
-    return False
 
 
 @pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGTERM])
@@ -177,7 +138,7 @@ def test_killing_mfm_kills_its_stage_and_workers_and_frees_the_lock(empty_ws, tm
     assert proc.returncode == (-sig if sig == signal.SIGKILL else 128 + sig), err
     if sig == signal.SIGTERM:
         assert "stopped by signal 15" in err and "interrupted: stopped slow" in err
-    assert _all_gone(children), "stage process or pool workers outlived mfm"
+    assert all_gone(children), "stage process or pool workers outlived mfm"
     tmp = ws.root / "artifacts" / "tmp"
     assert sig == signal.SIGKILL or not tmp.exists() or not any(tmp.iterdir())
     r = ws.mfm("run", "quick")                 # the lock is free at once
@@ -195,7 +156,7 @@ def test_killing_the_stage_process_kills_its_pool_workers(empty_ws, tmp_path):
     os.kill(stage_pid, signal.SIGKILL)
     _out, err = proc.communicate(timeout=60)
     assert proc.returncode == 1 and "stage slow failed: killed by signal 9" in err
-    assert _all_gone(workers)
+    assert all_gone(workers)
 
 
 def test_a_run_under_nohup_survives_the_hangup(empty_ws, tmp_path):
@@ -219,7 +180,7 @@ def test_a_second_run_is_refused_naming_the_live_holder(empty_ws, tmp_path):
     finally:
         os.kill(proc.pid, signal.SIGTERM)
         proc.communicate(timeout=30)
-    assert _all_gone(children)
+    assert all_gone(children)
 
 
 # -- threads ---------------------------------------------------------------------------------

@@ -24,7 +24,7 @@ def _setup(ws):
 def test_map_over_local_processes_keeps_order(empty_ws):
     ws = empty_ws
     _setup(ws)
-    ws.mfm("run", "--workers", "2")
+    ws.mfm("run", "--workers", "2", "--jobs", "2")
     assert ws.out("mapped", "r.txt").read_text() == " ".join(str(i * i) for i in range(20))
 
 
@@ -77,5 +77,5 @@ def test_imap_streams_in_order_with_a_bounded_window(empty_ws):
     ws.write("toy/im.py", IMAP_STAGES)
     ws.write("toy/registry.py", "import toy.im  # noqa\n")
     ws.params("")
-    ws.mfm("run", "--workers", "2")
+    ws.mfm("run", "--workers", "2", "--jobs", "2")
     assert ws.out("streamed", "r.txt").read_text() == " ".join(map(str, range(30)))

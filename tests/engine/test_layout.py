@@ -65,6 +65,7 @@ PIPELINE_LAYERS = [
     {"scheduler", "store"},
     {"child", "context", "runcache"},
     {"states", "hashing", "params", "registry", "dag", "lockfile", "workspace", "process",
+     "jobserver",
      "errors"},
 ]
 
