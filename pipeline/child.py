@@ -23,6 +23,7 @@ import json
 import os
 import signal
 import sys
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -161,6 +162,7 @@ def child_main(conn: Any, job: Job) -> None:
         tokens=job.tokens,
     )
     result: dict[str, Any]
+    t_start = time.perf_counter()
     try:
         st.func(ctx)
         ctx.close()
@@ -185,6 +187,11 @@ def child_main(conn: Any, job: Job) -> None:
     own = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     kids = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
     result["peak_mb"] = round(max(own, kids) / 1024, 1)
+    # the work it did (its time outside its maps plus its map items' seconds) and how many
+    # items its largest map had: what `mfm dag --critical-path` plans the next run with
+    body = time.perf_counter() - t_start
+    result["work_s"] = round(body - ctx.map_wall_s + ctx.item_s, 2)
+    result["map_items"] = ctx.map_items
     log.info("finished: %s, peak memory %.1f MB", "ok" if result["ok"] else "failed",
              result["peak_mb"])
     sys.stdout.flush()

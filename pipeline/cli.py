@@ -59,6 +59,12 @@ def _parser() -> argparse.ArgumentParser:
     d.add_argument("targets", nargs="*")
     _common(d)
     d.add_argument("--mermaid", action="store_true", help="Mermaid flowchart instead of text")
+    d.add_argument("--critical-path", action="store_true",
+                   help="the next run's plan from the lock's stage times: what reruns, the "
+                        "longest chain, the total work, the predicted wall time at N cores")
+    d.add_argument("-j", "--jobs", type=int, action="append", default=None,
+                   help="with --critical-path: predict at these core counts (default 1 2 4 8 16 "
+                        "and this machine's)")
 
     sh = sub.add_parser("show", help="params, inputs, outputs, metrics and timing of a stage")
     sh.add_argument("stage")
@@ -175,8 +181,53 @@ def cmd_dag(args: argparse.Namespace) -> int:
 
     eng = _engine(args, lock_defaults=True)
     names = eng.graph.select(args.targets)
+    if args.critical_path:
+        print(_plan(eng, args.targets, args.jobs))
+        return 0
     print(render_mermaid(eng.graph, names) if args.mermaid else render_text(eng.graph, names))
     return 0
+
+
+def _plan(eng: Any, targets: list[str], jobs: list[int] | None) -> str:
+    """`mfm dag --critical-path`: the next run as a dry run decides it, timed by the lock."""
+    import os
+
+    from .plan import Cost, cost_of, critical_path, simulate
+    from .states import Result
+
+    eng.echo = lambda msg: None
+    rep = eng.run(targets, dry_run=True)
+    verdict = {o.name: o.result for o in rep.outcomes}
+    names = [n for n in eng.graph.select(targets) if n in verdict]
+    reruns = [n for n in names if verdict[n] == Result.WOULD_RUN]
+    costs = {n: cost_of(eng.lock["stages"].get(n)) if n in reruns else Cost(0.0, 1, True)
+             for n in names}
+    counts: dict[str, int] = {}
+    for n in names:
+        counts[str(verdict[n])] = counts.get(str(verdict[n]), 0) + 1
+    out = [f"the next `mfm run{' ' + ' '.join(targets) if targets else ''}` (profile "
+           f"{eng.params.profile}), timed by the lock's last recorded run of each stage:",
+           "  " + ", ".join(f"{v} {k.replace('_', ' ')}" for k, v in sorted(counts.items()))]
+    if not reruns:
+        return "\n".join([*out, "  nothing to run"])
+    work = sum(c.work_s for c in costs.values())
+    path = critical_path(eng.graph.stages, names, costs)
+    chain = sum(costs[n].wall(costs[n].items) for n in path)
+    out.append(f"  total work {_fmt_s(work)} (one core); critical path {_fmt_s(chain)} "
+               f"(with every core each stage can use):")
+    w = max(len(n) for n in path)
+    for n in path:
+        c = costs[n]
+        cores = f", {c.items} items" if c.items > 1 else ""
+        out.append(f"    {n:<{w}}  {_fmt_s(c.wall(c.items)):>9}{cores}")
+    levels = sorted(set(jobs or [1, 2, 4, 8, 16, os.cpu_count() or 1]))
+    preds = [(j, simulate(eng.graph.stages, names, costs, j)[0]) for j in levels]
+    out.append("  predicted wall time: " + " | ".join(
+        f"{j} core{'s' if j > 1 else ''} {_fmt_s(t)}" for j, t in preds))
+    unknown = [n for n in reruns if not costs[n].known]
+    if unknown:
+        out.append(f"  no recorded time (counted as 0): {', '.join(unknown)}")
+    return "\n".join(out)
 
 
 def cmd_show(args: argparse.Namespace) -> int:

@@ -92,14 +92,17 @@ def configure_torch(threads: int, seed: int) -> Any:
     return torch
 
 
-def _call_by_name(root: str, module: str, qualname: str, item: Any) -> Any:
-    """Run ``module.qualname(item)`` in a worker that may not have the workspace on its path."""
+def _call_by_name(root: str, module: str, qualname: str, item: Any) -> tuple[float, Any]:
+    """Run ``module.qualname(item)`` in a worker that may not have the workspace on its path;
+    (its seconds, its result)."""
     if root not in sys.path:
         sys.path.insert(0, root)
     obj: Any = importlib.import_module(module)
     for part in qualname.split("."):
         obj = getattr(obj, part)
-    return obj(item)
+    t0 = time.perf_counter()
+    out = obj(item)
+    return time.perf_counter() - t0, out
 
 
 _LIMITER: list[Any] = []
@@ -151,6 +154,12 @@ class Context:
         self.workers = workers
         #: the run's core budget as this stage sees it (no budget: up to ``workers`` at once)
         self.tokens = tokens or Tokens(None, -1)
+        #: the most items one map of this stage had (how many cores it can use at once), the
+        #: seconds spent in its maps and the seconds its items took: the work it did is its
+        #: own time outside the maps plus its items' (`mfm dag --critical-path` plans with it)
+        self.map_items = 0
+        self.map_wall_s = 0.0
+        self.item_s = 0.0
         self.threads: int = int(params.get("threads", 1))
         self._metrics: dict[str, Any] = {}
         self._executor: Executor | None = None
@@ -251,6 +260,7 @@ class Context:
         from tqdm import tqdm
 
         items = list(items)
+        self.map_items = max(self.map_items, len(items))
         label = desc or f"{self.name}: {getattr(fn, '__name__', 'map')}"
         bar = tqdm(total=len(items), desc=label, unit="item", disable=not sys.stderr.isatty())
         t0 = time.perf_counter()
@@ -259,7 +269,10 @@ class Context:
             local = self.executor_url in (None, "", "process", "local")
             if local and (self.workers <= 1 or len(items) <= 1):
                 for done, x in enumerate(items, 1):
-                    yield fn(x)
+                    t1 = time.perf_counter()
+                    out = fn(x)
+                    self.item_s += time.perf_counter() - t1
+                    yield out
                     bar.update()
                     next_log = self._progress(label, done, len(items), t0, next_log)
             else:
@@ -278,6 +291,7 @@ class Context:
                     yield result
         finally:
             bar.close()
+            self.map_wall_s += time.perf_counter() - t0
         self.log.info("%s: %d items done in %.1f s", label, len(items), time.perf_counter() - t0)
 
     def _fan_out(self, ex: Executor, module: str, qualname: str, items: list[Any],
@@ -321,7 +335,8 @@ class Context:
                 finished, _ = wait_futures(list(running), timeout=0.2 if can_grow else None,
                                            return_when=FIRST_COMPLETED)
                 for f in finished:
-                    ready[running.pop(f)] = f.result()
+                    seconds, ready[running.pop(f)] = f.result()
+                    self.item_s += seconds
         finally:
             tokens.give(extra)
 

@@ -61,6 +61,7 @@ _FIELDS: dict[str, tuple[type | tuple[type, ...], bool]] = {
     "recording": (bool, False), "restored": (bool, False), "profile": (str, True),
     "ran_at": (str, True), "env": (dict, True), "recorded": (dict, True),
     "wall_time_s": ((int, float), True), "peak_memory_mb": ((int, float), True),
+    "work_s": ((int, float), True), "map_items": (int, True),
 }
 
 

@@ -8,8 +8,9 @@ A stage is a plain function of a :class:`~pipeline.context.Context` plus a decla
 
 ``foreach`` expands one declaration into variants ``tactile.images@ch3`` (like DVC's
 ``foreach``); ``{item}`` in inputs, params, deps and outputs is replaced by the variant's item.
-``foreach`` may also be the name of a params key holding a list. A params entry ``KEY@ITEM``
-(``"dlo.cleat@cleat"``) is declared by that variant only.
+``foreach`` may also be the name of a params key holding a list, or a count ``n`` (variants
+``@1`` .. ``@n``: the folds of a cross-validation, one stage each, ``tactile.cnn_fold@3``).
+A params entry ``KEY@ITEM`` (``"dlo.cleat@cleat"``) is declared by that variant only.
 """
 
 from __future__ import annotations
@@ -194,12 +195,16 @@ def expand(decls: dict[str, StageDecl], values: dict[str, Any]) -> dict[str, Sta
         if decl.foreach is None:
             items = [None]
         elif isinstance(decl.foreach, str):
-            if decl.foreach not in values or not isinstance(values[decl.foreach], list):
+            v = values.get(decl.foreach)
+            if isinstance(v, int) and not isinstance(v, bool) and v >= 1:
+                items = [str(k) for k in range(1, v + 1)]   # a count: items 1..n
+            elif isinstance(v, list):
+                items = [str(x) for x in v]
+            else:
                 raise MFMError(
                     f"stage {decl.name}: foreach names params key {decl.foreach!r}, "
-                    f"which must hold a list"
+                    f"which must hold a list or a count of at least 1 (it holds {v!r})"
                 )
-            items = [str(v) for v in values[decl.foreach]]
         else:
             items = list(decl.foreach)
         for item in items:

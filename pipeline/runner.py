@@ -376,8 +376,8 @@ class Engine:
         if meta is None:        # gone or damaged since the decision
             raise MFMError(f"stage {st.name}: run-cache entry {d.key} {problem}")
         entry = self._lock_entry(st, d, meta["outputs"], {
-            k: meta.get(k) for k in ("metrics", "wall_time_s", "peak_memory_mb", "env",
-                                     "ran_at")})
+            k: meta.get(k) for k in ("metrics", "wall_time_s", "work_s", "map_items",
+                                     "peak_memory_mb", "env", "ran_at")})
         entry["restored"] = True
         self._commit(st, d.key, entry)
         if st.name not in self.pinned:
@@ -434,6 +434,8 @@ class Engine:
         meta = {
             "metrics": result.get("metrics", {}),
             "wall_time_s": round(wall, 4),
+            "work_s": result.get("work_s"),
+            "map_items": result.get("map_items"),
             "peak_memory_mb": result.get("peak_mb"),
             "env": environment(int(self.params.values["threads"]), str(self.params.values["isa"])),
             "ran_at": time.strftime("%Y-%m-%dT%H:%M:%S%z"),

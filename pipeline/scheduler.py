@@ -25,6 +25,7 @@ from typing import TYPE_CHECKING, Any
 from .child import Job, child_main, preload
 from .errors import MFMError
 from .jobserver import Jobserver, Tokens
+from .plan import cost_of, priorities
 from .states import Decision, Outcome, Result, RunReport, State
 from .workspace import make_writable_and_remove
 
@@ -77,7 +78,12 @@ class Scheduler:
                  keep_going: bool, dry_run: bool):
         self.eng, self.names, self.forced = engine, names, forced
         self.jobs, self.keep_going, self.dry_run = jobs, keep_going, dry_run
-        self.pending = list(names)
+        # ready stages start longest recorded path first (pipeline/plan.py), then in
+        # topological order: the chain that bounds the run never waits behind short work
+        level = priorities(engine.graph.stages, names,
+                           {n: cost_of(engine.lock["stages"].get(n)) for n in names})
+        rank = {n: i for i, n in enumerate(names)}
+        self.pending = sorted(names, key=lambda n: (-level[n], rank[n]))
         self.running: dict[Any, Running] = {}
         self.outcomes: dict[str, Outcome] = {}
         self.failed: list[str] = []

@@ -95,6 +95,15 @@ class Workspace:
         return self.root / "artifacts" / stage / rel
 
 
+def toy_workspace(root: Path, module: str, text: str, params: str = "") -> Workspace:
+    """A workspace whose registry is one toy module ``toy/<module>.py`` holding ``text``."""
+    ws = Workspace(root)
+    ws.write(f"toy/{module}.py", text)
+    ws.write("toy/registry.py", f"import toy.{module}  # noqa\n")
+    ws.params(params)
+    return ws
+
+
 #: A toy pipeline: gen -> square@{p,q} -> total, plus an independent `side` stage.
 #: Each stage counts its runs in counts/<name> so tests can see what ran.
 TOY = {

@@ -30,7 +30,21 @@ def test_foreach_from_a_params_list():
     g = graph(("fold", [], "folds"), values={"folds": [0, 1, 2]})
     assert g.order == ["fold@0", "fold@1", "fold@2"]
     with pytest.raises(MFMError, match="foreach names params key 'folds', which must hold a list"):
-        graph(("fold", [], "folds"), values={"folds": 3})
+        graph(("fold", [], "folds"), values={"folds": "3"})
+
+
+def test_foreach_from_a_params_count_and_per_item_inputs():
+    """A count n gives variants 1..n (one stage per cross-validation fold); a fold's
+    dependent names the same fold, and a gather stage all of them."""
+    g = graph(("images", []), ("cnn_fold", ["images"], "n"), ("mve_fold", ["cnn_fold@{item}"], "n"),
+              ("mve", ["mve_fold"]), values={"n": 3})
+    assert [n for n in g.order if n.startswith("cnn_fold")] == ["cnn_fold@1", "cnn_fold@2",
+                                                              "cnn_fold@3"]
+    assert g.stages["mve_fold@2"].upstream == ["cnn_fold@2"]
+    assert g.stages["mve"].upstream == ["mve_fold@1", "mve_fold@2", "mve_fold@3"]
+    for bad in (0, True, 2.5, None):
+        with pytest.raises(MFMError, match="a list or a count of at least 1"):
+            graph(("fold", [], "n"), values={"n": bad})
 
 
 def test_declaration_name_as_input_means_all_variants():

@@ -375,14 +375,11 @@ SLOW = """
 
 
 def test_jobs_2_runs_independent_stages_concurrently(empty_ws, tmp_path):
-    from conftest import Workspace
+    from conftest import toy_workspace
 
     results = {}
     for jobs in (1, 2):
-        ws = Workspace(tmp_path / f"ws{jobs}")
-        ws.write("toy/slow.py", SLOW)
-        ws.write("toy/registry.py", "import toy.slow  # noqa\n")
-        ws.params("")
+        ws = toy_workspace(tmp_path / f"ws{jobs}", "slow", SLOW)
         ws.mfm("run", "--jobs", str(jobs))
         spans = sorted(tuple(map(float, line.split()))
                        for line in (ws.root / "spans").read_text().splitlines())

@@ -10,7 +10,7 @@ import sys
 import time
 
 import pytest
-from conftest import SLOW, Workspace, all_gone
+from conftest import SLOW, Workspace, all_gone, toy_workspace
 
 from pipeline.jobserver import Jobserver, Tokens
 
@@ -113,10 +113,7 @@ def _peak(spans) -> int:
 
 
 def _run(tmp_path, name: str, jobs: int):
-    ws = Workspace(tmp_path / name)
-    ws.write("toy/js.py", BUDGET_STAGES)
-    ws.write("toy/registry.py", "import toy.js  # noqa\n")
-    ws.params("")
+    ws = toy_workspace(tmp_path / name, "js", BUDGET_STAGES)
     spans = tmp_path / f"{name}-spans"
     spans.mkdir()
     ws.mfm("run", "--jobs", str(jobs), "--workers", "4", env={"MFM_SPANS": str(spans)})
@@ -220,3 +217,48 @@ def test_killing_a_run_stops_every_stage_and_map_worker_and_keeps_nothing(tmp_pa
     r = ws.mfm("run", "--dry-run")
     assert "would run     slow" in r.stderr and "would run     plain" in r.stderr
 
+
+
+FOLDS = """
+    import os, time
+    from pathlib import Path
+    from pipeline import stage
+
+    def span(label, seconds):
+        t0 = time.time()
+        time.sleep(seconds)
+        Path(os.environ["MFM_SPANS"], label).write_text(f"{t0} {time.time()} {label}")
+
+    @stage("train", foreach="n_folds", outputs=["m.txt"])
+    def train(ctx):
+        span(f"train{ctx.item}", {"1": 0.2, "2": 1.2, "3": 3.0}[ctx.item])
+        (ctx.out / "m.txt").write_text(f"model {ctx.item}")
+
+    @stage("refine", foreach="n_folds", inputs=["train@{item}"], outputs=["r.txt"])
+    def refine(ctx):
+        span(f"refine{ctx.item}", 0.2)
+        (ctx.out / "r.txt").write_text(ctx.input(f"train@{ctx.item}", "m.txt").read_text() + "+")
+
+    @stage("gather", inputs=["refine"], outputs=["all.txt"])
+    def gather(ctx):
+        (ctx.out / "all.txt").write_text(" | ".join(
+            ctx.input(f"refine@{k}", "r.txt").read_text() for k in ("1", "2", "3")))
+"""
+
+
+def test_a_folds_dependent_starts_before_the_other_folds_end(tmp_path):
+    """Per-fold stages (a count foreach): refine@1 needs only train@1, so it runs while
+    train@3 still trains; the gather waits for every fold; --jobs 1 gives the same bytes."""
+    locks = {}
+    for jobs in (2, 1):
+        ws = toy_workspace(tmp_path / f"ws{jobs}", "folds", FOLDS, "n_folds = 3\n")
+        spans = tmp_path / f"spans{jobs}"
+        spans.mkdir()
+        ws.mfm("run", "--jobs", str(jobs), env={"MFM_SPANS": str(spans)})
+        by = {label: (t0, t1) for t0, t1, label in _spans(spans)}
+        if jobs == 2:
+            assert by["refine1"][0] < by["train3"][1], "refine@1 waited for every fold"
+            assert _peak(_spans(spans)) <= 2
+        assert ws.out("gather", "all.txt").read_text() == "model 1+ | model 2+ | model 3+"
+        locks[jobs] = {n: e["outputs"] for n, e in ws.lock()["stages"].items()}
+    assert locks[1] == locks[2]

@@ -65,7 +65,7 @@ PIPELINE_LAYERS = [
     {"scheduler", "store"},
     {"child", "context", "runcache"},
     {"states", "hashing", "params", "registry", "dag", "lockfile", "workspace", "process",
-     "jobserver",
+     "jobserver", "plan",
      "errors"},
 ]
 

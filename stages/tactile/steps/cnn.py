@@ -1,5 +1,11 @@
 """``tactile.cnn@ch3``: the direction CNN, one model per cross-validation fold (3.3.3, 3.3.5).
 
+Each fold trains in a stage of its own (``tactile.cnn_fold@1`` .. ``@n_folds``), so the folds
+share the run's cores with every other stage and the MVE fold that needs fold k starts as soon
+as fold k is done; ``tactile.cnn@ch3`` gathers them. A fold's seed is the one the single
+five-fold stage gave it (derived from the name ``tactile.cnn@ch3``), so the split left every
+network's bits as they were.
+
 Each fold trains on the images of the other folds (80 %) and predicts its own (20 %). Outputs:
 models/fold-N.safetensors (weights and the input scale), train_history.parquet (fold,
 iteration, training-batch MSE), test_history.parquet (fold, epoch, test MSE) for Figure 3.4,
@@ -56,26 +62,78 @@ def fold_setup(job: dict):
     return torch, g, dev, x, y, rows, rows["fold"] == job["fold"]
 
 
-def fold_jobs(ctx, c: dict, images, **per_fold) -> tuple[list[int], list[dict], str]:
-    """(folds, one job per fold, device) for a network stage: the images, the fold, the
-    tactile.cnn settings, threads and the fold's seed, and ``per_fold`` (a name -> function of
-    the fold, or a value for every fold)."""
+#: the chapter whose images the networks train on, and the stage whose name the folds' seeds
+#: come from (the seeds of the single five-fold stage the folds were split out of, so each
+#: fold's network is the same bits as before the split)
+CHAPTER = "ch3"
+
+
+def fold_of(ctx, images) -> int:
+    """The 0-based fold of a per-fold stage (``@1`` is fold 0), checked against the images."""
+    from pipeline import MFMError
+    from stages.tactile.steps.io import read_table
+
+    f = int(ctx.item) - 1
+    folds = sorted(set(read_table(images / "index.parquet")["fold"].tolist()))
+    if f not in folds:
+        raise MFMError(f"{ctx.name}: tactile.images@{CHAPTER} has no images of fold {f + 1} "
+                       f"(its folds: {', '.join(str(k + 1) for k in folds)}); "
+                       f"tactile.undersample.n_folds and the images disagree")
+    return f
+
+
+def fold_job(ctx, c: dict, images, fold: int, seed_stage: str, **extra) -> tuple[dict, str]:
+    """(the job of one fold, device) for a network fold stage: the images, the fold, the
+    tactile.cnn settings, threads, and the fold's seed as stage ``seed_stage`` derives it."""
+    from pipeline.context import derive_seed
+
+    train, device = training_setup(ctx, c)
+    seed = derive_seed(int(ctx.params["seed"]), seed_stage, f"fold-{fold}") % 2**31
+    return ({"images": images, "fold": fold, "channels": c["channels"], "sensor": c["sensor"],
+             "train": train, "threads": ctx.threads, "seed": seed, "device": device, **extra},
+            device)
+
+
+def fold_inputs(ctx, images, fold_stage: str) -> tuple[list[int], list]:
+    """(the folds of the images, each fold's output folder of ``fold_stage``) for a gather
+    stage; an error names a fold whose stage is missing (n_folds smaller than the folds)."""
+    from pipeline import MFMError
     from stages.tactile.steps.io import read_table
 
     folds = sorted(set(read_table(images / "index.parquet")["fold"].tolist()))
-    train, device = training_setup(ctx, c)
-    jobs = [{"images": images, "fold": f, "channels": c["channels"], "sensor": c["sensor"],
-             "train": train, "threads": ctx.threads, "seed": ctx.seed(f"fold-{f}") % 2**31,
-             "device": device, **{k: v(f) if callable(v) else v for k, v in per_fold.items()}}
-            for f in folds]
-    return folds, jobs, device
+    dirs = []
+    for f in folds:
+        try:
+            dirs.append(ctx.input(f"{fold_stage}@{f + 1}"))
+        except MFMError:
+            raise MFMError(f"{ctx.name}: the images have fold {f + 1} but there is no "
+                           f"{fold_stage}@{f + 1} (tactile.undersample.n_folds and the images "
+                           f"disagree)") from None
+    return folds, dirs
 
 
-def save_fold_models(out, folds: list[int], results: list[dict]) -> None:
-    """models/fold-N.safetensors (N = fold + 1) from each fold worker's ``state``."""
-    (out / "models").mkdir()
-    for f, r in zip(folds, results, strict=True):
-        save_weights(out / "models" / f"fold-{f + 1}.safetensors", r["state"])
+def save_arrays(out, arrays: dict) -> None:
+    """One .npy per array (np.save is byte-stable; an .npz carries the zip's clock)."""
+    import numpy as np
+
+    for k, v in arrays.items():
+        np.save(out / f"{k}.npy", np.asarray(v), allow_pickle=False)
+
+
+def load_arrays(folder, names) -> dict:
+    import numpy as np
+
+    return {k: np.load(folder / f"{k}.npy", allow_pickle=False) for k in names}
+
+
+def fold_device(dirs) -> str:
+    """The device the fold stages trained on (each states it in its metrics)."""
+    import json
+
+    from pipeline.child import METRICS_FILE
+
+    devices = {json.loads((d / METRICS_FILE).read_text())["device"] for d in dirs}
+    return devices.pop() if len(devices) == 1 else "mixed: " + ", ".join(sorted(devices))
 
 
 def train_fold(job: dict) -> dict:
@@ -120,26 +178,51 @@ def save_weights(path, state: dict) -> None:
     save_file({k: np.ascontiguousarray(v) for k, v in sorted(state.items())}, str(path))
 
 
-@stage("tactile.cnn", foreach=["ch3"], inputs=["tactile.images@{item}"],
+FOLD_ARRAYS = ("batch_mse", "test_mse", "pred", "test_rows")
+
+
+@stage("tactile.cnn_fold", foreach="tactile.undersample.n_folds",
+       inputs=[f"tactile.images@{CHAPTER}"], params=["tactile.cnn"],
+       outputs=["model.safetensors", *(f"{k}.npy" for k in FOLD_ARRAYS)])
+def cnn_fold(ctx) -> None:
+    """Train one fold's direction CNN and predict its test images (one stage per fold, so an
+    MVE fold starts as soon as its own CNN fold is done, and the folds share the cores with
+    every other stage)."""
+    c = ctx.params.table("tactile.cnn")
+    images = ctx.input(f"tactile.images@{CHAPTER}")
+    job, device = fold_job(ctx, c, images, fold_of(ctx, images), f"tactile.cnn@{CHAPTER}")
+    r = train_fold(job)
+    save_weights(ctx.out / "model.safetensors", r["state"])
+    save_arrays(ctx.out, {k: r[k] for k in FOLD_ARRAYS})
+    ctx.metrics({"fold": job["fold"] + 1, "test_mse_final": r["test_mse"][-1],
+                 "precision": c["precision"], "device": device,
+                 "iterations": len(r["batch_mse"])})
+
+
+@stage("tactile.cnn", foreach=[CHAPTER], inputs=["tactile.images@{item}", "tactile.cnn_fold"],
        params=["tactile.cnn"],
        outputs=["models/", "train_history.parquet", "test_history.parquet",
                 "predictions.parquet"])
 def cnn(ctx) -> None:
-    """Train the direction CNN of every fold and predict its test images."""
+    """The folds' direction CNNs together: their models and every test image's prediction."""
+    import shutil
+
     import numpy as np
 
     from stages.tactile.steps.io import write_table
 
     c = ctx.params.table("tactile.cnn")
     images = ctx.input(f"tactile.images@{ctx.item}")
-    folds, jobs, device = fold_jobs(ctx, c, images)
-    results = ctx.map(train_fold, jobs, desc=f"tactile.cnn@{ctx.item} folds")
+    folds, dirs = fold_inputs(ctx, images, "tactile.cnn_fold")
+    results = [load_arrays(d, FOLD_ARRAYS) for d in dirs]
     _, rows = image_rows(images, c["channels"], c["sensor"])
-    save_fold_models(ctx.out, folds, results)
+    (ctx.out / "models").mkdir()
+    for f, d in zip(folds, dirs, strict=True):
+        shutil.copyfile(d / "model.safetensors", ctx.out / "models" / f"fold-{f + 1}.safetensors")
     hist, test_hist, preds = [], [], []
     for f, r in zip(folds, results, strict=True):
-        hist += [(f, i, v) for i, v in enumerate(r["batch_mse"])]
-        test_hist += [(f, e, v) for e, v in enumerate(r["test_mse"])]
+        hist += [(f, i, float(v)) for i, v in enumerate(r["batch_mse"])]
+        test_hist += [(f, e, float(v)) for e, v in enumerate(r["test_mse"])]
         preds.append((r["test_rows"], r["pred"]))
     write_table(ctx.out / "train_history.parquet",
                 {"fold": [h[0] for h in hist], "iteration": [h[1] for h in hist],
@@ -153,7 +236,9 @@ def cnn(ctx) -> None:
         "row": order, "fold": rows["fold"][order], "trial_id": rows["trial_id"][order],
         "session_file": rows["session_file"][order], "step": rows["step"][order],
         "label_angle": rows["label_angle"][order], "sin": est[:, 0], "cos": est[:, 1]})
-    ctx.metrics({"folds": len(folds), "test_mse_final": [r["test_mse"][-1] for r in results],
+    device = fold_device(dirs)
+    ctx.metrics({"folds": len(folds),
+                 "test_mse_final": [float(r["test_mse"][-1]) for r in results],
                  "precision": c["precision"], "device": device,
                  "iterations_per_fold": len(results[0]["batch_mse"]),
                  "images": int(len(rows["fold"]))})

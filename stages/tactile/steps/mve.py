@@ -48,27 +48,53 @@ def train_fold(job: dict) -> dict:
             "test_rows": np.nonzero(test)[0]}
 
 
-@stage("tactile.mve", foreach=["ch3"], inputs=["tactile.images@{item}", "tactile.cnn@{item}"],
-       params=["tactile.cnn", "tactile.mve"], outputs=["models/", "predictions.parquet",
-                                                        "train_history.parquet"])
-def mve(ctx) -> None:
-    """Train each fold's variance network on top of its direction CNN."""
-    import numpy as np
+MVE_ARRAYS = ("mean", "var", "losses", "test_rows")
 
-    from stages.tactile.steps.cnn import fold_jobs, image_rows, save_fold_models
-    from stages.tactile.steps.io import write_table
+
+@stage("tactile.mve_fold", foreach="tactile.undersample.n_folds",
+       inputs=["tactile.images@ch3", "tactile.cnn_fold@{item}"],
+       params=["tactile.cnn", "tactile.mve"],
+       outputs=["model.safetensors", *(f"{k}.npy" for k in MVE_ARRAYS)])
+def mve_fold(ctx) -> None:
+    """Train one fold's variance network on top of that fold's direction CNN (it starts as
+    soon as the fold's CNN is done, not when all five are)."""
+    from stages.tactile.steps.cnn import CHAPTER, fold_job, fold_of, save_arrays, save_weights
 
     c = ctx.params.table("tactile.cnn")
     m = ctx.params.table("tactile.mve")
-    images = ctx.input(f"tactile.images@{ctx.item}")
-    cnn_dir = ctx.input(f"tactile.cnn@{ctx.item}")
-    folds, jobs, device = fold_jobs(
-        ctx, c, images, cnn=lambda f: str(cnn_dir / "models" / f"fold-{f + 1}.safetensors"),
+    images = ctx.input(f"tactile.images@{CHAPTER}")
+    cnn = ctx.input(f"tactile.cnn_fold@{ctx.item}", "model.safetensors")
+    job, device = fold_job(
+        ctx, c, images, fold_of(ctx, images), f"tactile.mve@{CHAPTER}", cnn=str(cnn),
         **{k: m[k] for k in ("variance_epochs", "joint_epochs", "joint_lr_factor",
                              "joint_beta")})
-    results = ctx.map(train_fold, jobs, desc=f"tactile.mve@{ctx.item} folds")
+    r = train_fold(job)
+    save_weights(ctx.out / "model.safetensors", r["state"])
+    save_arrays(ctx.out, {k: r[k] for k in MVE_ARRAYS})
+    ctx.metrics({"fold": job["fold"] + 1, "precision": c["precision"], "device": device})
+
+
+@stage("tactile.mve", foreach=["ch3"], inputs=["tactile.images@{item}", "tactile.mve_fold"],
+       params=["tactile.cnn", "tactile.mve"], outputs=["models/", "predictions.parquet",
+                                                        "train_history.parquet"])
+def mve(ctx) -> None:
+    """The folds' variance networks together: their models and every test image's mean and
+    variance."""
+    import shutil
+
+    import numpy as np
+
+    from stages.tactile.steps.cnn import fold_device, fold_inputs, image_rows, load_arrays
+    from stages.tactile.steps.io import write_table
+
+    c = ctx.params.table("tactile.cnn")
+    images = ctx.input(f"tactile.images@{ctx.item}")
+    folds, dirs = fold_inputs(ctx, images, "tactile.mve_fold")
+    results = [load_arrays(d, MVE_ARRAYS) for d in dirs]
     _, rows = image_rows(images, c["channels"], c["sensor"])
-    save_fold_models(ctx.out, folds, results)
+    (ctx.out / "models").mkdir()
+    for f, d in zip(folds, dirs, strict=True):
+        shutil.copyfile(d / "model.safetensors", ctx.out / "models" / f"fold-{f + 1}.safetensors")
     order = np.concatenate([r["test_rows"] for r in results])
     mean = np.concatenate([r["mean"] for r in results])
     var = np.concatenate([r["var"] for r in results])
@@ -79,7 +105,7 @@ def mve(ctx) -> None:
     write_table(ctx.out / "train_history.parquet", {
         "fold": [f for f, r in zip(folds, results, strict=True) for _ in r["losses"]],
         "iteration": [i for r in results for i in range(len(r["losses"]))],
-        "mve_loss": [v for r in results for v in r["losses"]]})
-    ctx.metrics({"folds": len(folds), "precision": c["precision"], "device": device,
+        "mve_loss": [float(v) for r in results for v in r["losses"]]})
+    ctx.metrics({"folds": len(folds), "precision": c["precision"], "device": fold_device(dirs),
                  "var_sin_median": float(np.median(var[:, 0])),
                  "var_cos_median": float(np.median(var[:, 1]))})

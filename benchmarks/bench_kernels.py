@@ -1,0 +1,99 @@
+"""Training kernels on the paper fold's shape (issue 34, item 3): what the CPU path gains from
+channels_last, from torch.compile (inductor's CPU code), and from a larger test-time batch.
+
+Every figure is a ratio against the bare loop timed in the same run, interleaved (rounds of
+each variant in turn), at the stage's settings: one thread, deterministic algorithms, batch 256,
+one input channel, Adam. A variant is worth keeping at >= 1.1x. torch.compile's compile time is
+reported beside its ratio, with what it costs a paper fold (about 14,900 training steps: 15
+epochs of ~254,000 images at 256) and the ten fold processes of a rebuild (each compiles anew).
+Results in benchmarks/results/kernels.json, the CPU model beside every absolute time.
+"""
+
+from __future__ import annotations
+
+import statistics
+import sys
+import time
+
+from common import REPO, write_result
+
+sys.path.insert(0, str(REPO))
+
+BATCH, STEPS, ROUNDS = 256, 60, 5
+FOLD_STEPS = 15 * 254_000 // BATCH
+
+
+def main() -> None:
+    import torch
+
+    from stages.tactile.cnn import TactileCNN, mse_loss, predict
+
+    torch.set_num_threads(1)
+    torch.use_deterministic_algorithms(True)
+    torch.manual_seed(0)
+    x = torch.randn(BATCH * STEPS, 1, 20, 20) * 300
+    y = torch.nn.functional.normalize(torch.randn(BATCH * STEPS, 2), dim=1)
+
+    def stepper(model, layout=torch.contiguous_format):
+        opt = torch.optim.Adam(model.parameters(), lr=1e-4, weight_decay=1e-3)
+        xs = [x[i:i + BATCH].contiguous(memory_format=layout) for i in range(0, len(x), BATCH)]
+        ys = [y[i:i + BATCH] for i in range(0, len(y), BATCH)]
+
+        def run() -> float:
+            t = time.perf_counter()
+            for xb, yb in zip(xs, ys, strict=True):
+                loss = mse_loss(model(xb), yb)
+                opt.zero_grad(set_to_none=True)
+                loss.backward()
+                opt.step()
+            return STEPS / (time.perf_counter() - t)
+        return run
+
+    variants = {"bare": stepper(TactileCNN()),
+                "channels_last": stepper(TactileCNN().to(memory_format=torch.channels_last),
+                                         torch.channels_last)}
+    compile_s, compile_error = None, None
+    try:
+        compiled = torch.compile(TactileCNN())
+        run = stepper(compiled)
+        t = time.perf_counter()
+        run()                                   # the first pass compiles forward and backward
+        compile_s = time.perf_counter() - t
+        variants["torch.compile"] = run
+    except Exception as e:  # noqa: BLE001 - a compiler missing or refusing is a result too
+        compile_error = f"{type(e).__name__}: {str(e).splitlines()[0][:300]}"
+    for run in variants.values():
+        run()                                   # warm
+    rates: dict[str, list[float]] = {k: [] for k in variants}
+    for _ in range(ROUNDS):
+        for k, run in variants.items():
+            rates[k].append(run())
+    med = {k: statistics.median(v) for k, v in rates.items()}
+    doc = {"threads": 1, "batch": BATCH, "steps_per_round": STEPS, "rounds": ROUNDS,
+           "steps_per_s_median": {k: round(v, 1) for k, v in med.items()},
+           "ratio_to_bare": {k: round(v / med["bare"], 3) for k, v in med.items()},
+           "torch_compile_s": None if compile_s is None else round(compile_s, 1),
+           "torch_compile_error": compile_error, "torch": torch.__version__}
+    if compile_s is not None:
+        saved = FOLD_STEPS / med["bare"] - FOLD_STEPS / med["torch.compile"]
+        doc["torch_compile_net_s_per_paper_fold"] = round(saved - compile_s, 1)
+
+    # test-time batch: the images of a test fold (63,468 / 5 at the paper scale) through predict
+    m = TactileCNN()
+    xt = torch.randn(12_800, 1, 20, 20) * 300
+    pred: dict[int, list[float]] = {b: [] for b in (256, 2048, 8192)}
+    for b in pred:
+        predict(m, xt[:b], batch_size=b)
+    for _ in range(ROUNDS):
+        for b in pred:
+            t = time.perf_counter()
+            predict(m, xt, batch_size=b)
+            pred[b].append(len(xt) / (time.perf_counter() - t))
+    pm = {b: statistics.median(v) for b, v in pred.items()}
+    doc["predict_images_per_s_median"] = {str(b): round(v) for b, v in pm.items()}
+    doc["predict_ratio_to_2048"] = {str(b): round(v / pm[2048], 3) for b, v in pm.items()}
+    write_result("kernels", doc)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,144 @@
+"""A run's plan from the lock's recorded stage times: each stage's priority for the scheduler,
+the critical path, the total work, and the wall time predicted at N cores
+(``mfm dag --critical-path``).
+
+A stage's cost is what its last run recorded: its work (``work_s``, its seconds outside its
+maps plus the seconds of every map item, as each took in its worker; the wall time in a lock
+from before the engine recorded work) and how many cores it can use (``map_items``, its
+largest map's item count; 1 without a map). On p cores a stage of work
+W and k items takes ``ceil(k / p) * W / k``: the items are taken as equal.
+
+The prediction replays the scheduler (pipeline/scheduler.py, pipeline/jobserver.py) on those
+costs: a stage starts when its inputs are done and a token is free, ready stages by priority
+(the longest recorded path from the stage to the end of the run, then the topological order),
+a map's further items on tokens no ready stage took, and a token back as soon as nothing of
+the stage runs on it. What it leaves out: the seconds the engine itself spends deciding,
+hashing and storing (measured: about 1 s a stage), and contention for memory bandwidth.
+
+This module decides when things run, never what they compute.
+"""
+
+from __future__ import annotations
+
+import heapq
+import math
+from dataclasses import dataclass
+from typing import Any
+
+from .registry import Stage
+
+
+@dataclass(frozen=True)
+class Cost:
+    work_s: float           # core-seconds
+    items: int              # cores it can use at once
+    known: bool             # recorded by a run (False: no time in the lock, counted as 0)
+
+    def wall(self, cores: int) -> float:
+        return math.ceil(self.items / max(1, cores)) * self.work_s / self.items
+
+
+def cost_of(entry: dict[str, Any] | None) -> Cost:
+    """A stage's cost from its lock entry (no entry or no time: unknown, 0 s)."""
+    if not entry or entry.get("wall_time_s") is None:
+        return Cost(0.0, 1, False)
+    wall = float(entry["wall_time_s"])
+    items = max(1, int(entry.get("map_items") or 1))
+    work = entry.get("work_s")
+    return Cost(float(work) if work is not None else wall, items, True)
+
+
+def priorities(stages: dict[str, Stage], names: list[str], costs: dict[str, Cost]
+               ) -> dict[str, float]:
+    """Each stage's longest path to the end of the run (seconds with every core it can use):
+    the scheduler starts the ready stage with the longest one first."""
+    chosen = set(names)
+    below: dict[str, list[str]] = {n: [] for n in names}
+    for n in names:
+        for u in stages[n].upstream:
+            if u in chosen:
+                below[u].append(n)
+    level: dict[str, float] = {}
+    for n in reversed(names):                  # topological order: dependents first
+        c = costs.get(n, Cost(0.0, 1, False))
+        level[n] = c.wall(c.items) + max((level[d] for d in below[n]), default=0.0)
+    return level
+
+
+def critical_path(stages: dict[str, Stage], names: list[str], costs: dict[str, Cost]
+                  ) -> list[str]:
+    """The chain of stages whose recorded times bound the run however many cores it gets."""
+    level = priorities(stages, names, costs)
+    chosen = set(names)
+    below = {n: [d for d in names if n in stages[d].upstream] for n in names}
+    roots = [n for n in names if not any(u in chosen for u in stages[n].upstream)]
+    if not roots:
+        return []
+    path = [max(roots, key=lambda n: level[n])]
+    while below[path[-1]]:
+        path.append(max(below[path[-1]], key=lambda n: level[n]))
+    return path
+
+
+@dataclass
+class _Running:
+    name: str
+    left: int               # items not started
+    item_s: float
+    running: list[float]    # end times of its items in flight
+
+
+def simulate(stages: dict[str, Stage], names: list[str], costs: dict[str, Cost], tokens: int
+             ) -> tuple[float, dict[str, tuple[float, float]]]:
+    """(predicted wall time, {stage: (start, end)}) of running ``names`` on ``tokens`` cores."""
+    level = priorities(stages, names, costs)
+    order = {n: i for i, n in enumerate(names)}
+    chosen = set(names)
+    waiting = {n: {u for u in stages[n].upstream if u in chosen} for n in names}
+    ready = [(-level[n], order[n], n) for n in names if not waiting[n]]
+    heapq.heapify(ready)
+    free, now = tokens, 0.0
+    running: dict[str, _Running] = {}
+    spans: dict[str, tuple[float, float]] = {}
+    events: list[tuple[float, int, str]] = []    # (end time, seq, stage) of items in flight
+    seq = 0
+
+    def start_item(r: _Running) -> None:
+        nonlocal seq
+        r.left -= 1
+        end = now + r.item_s
+        r.running.append(end)
+        heapq.heappush(events, (end, seq, r.name))
+        seq += 1
+
+    while ready or running:
+        while ready and free > 0:              # new stages first, as the scheduler reaps first
+            _, _, n = heapq.heappop(ready)
+            c = costs.get(n, Cost(0.0, 1, False))
+            free -= 1
+            r = _Running(n, c.items, c.work_s / c.items, [])
+            running[n] = r
+            spans[n] = (now, now)
+            start_item(r)
+        for r in sorted(running.values(), key=lambda r: (-level[r.name], order[r.name])):
+            while r.left and free > 0:          # then the maps' further items
+                free -= 1
+                start_item(r)
+        end, _, n = heapq.heappop(events)
+        now = end
+        r = running[n]
+        r.running.remove(end)
+        if r.left:                              # its token runs the stage's next item
+            start_item(r)
+        elif r.running:
+            free += 1                           # a spare token back
+        else:                                   # the stage ends: its own token back
+            free += 1
+            del running[n]
+            spans[n] = (spans[n][0], now)
+            for d in names:
+                if n in waiting[d]:
+                    waiting[d].discard(n)
+                    if not waiting[d] and d not in spans:
+                        heapq.heappush(ready, (-level[d], order[d], d))
+    return now, spans

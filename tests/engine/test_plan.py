@@ -1,0 +1,111 @@
+"""The run's plan (pipeline/plan.py, `mfm dag --critical-path`): the replay of the scheduler on
+recorded stage costs, checked against schedules worked out by hand, and the work and map size
+each stage run records in the lock."""
+
+from __future__ import annotations
+
+import pytest
+from conftest import Workspace
+
+from pipeline.dag import build_graph
+from pipeline.plan import Cost, cost_of, critical_path, priorities, simulate
+from pipeline.registry import StageDecl, expand
+
+
+def _graph():
+    """a (10 s) -> b (40 s of work in 4 items) -> d (5 s) <- c (20 s)."""
+    def f(ctx):
+        pass
+
+    specs = [("a", []), ("b", ["a"]), ("c", []), ("d", ["b", "c"])]
+    g = build_graph(expand({n: StageDecl(name=n, func=f, inputs=tuple(i), outputs=("o",))
+                            for n, i in specs}, {}))
+    costs = {"a": Cost(10, 1, True), "b": Cost(40, 4, True), "c": Cost(20, 1, True),
+             "d": Cost(5, 1, True)}
+    return g, costs
+
+
+def test_priorities_and_the_critical_path():
+    g, costs = _graph()
+    assert priorities(g.stages, g.order, costs) == {"a": 25, "b": 15, "c": 25, "d": 5}
+    assert critical_path(g.stages, g.order, costs) == ["a", "b", "d"]
+
+
+@pytest.mark.parametrize("tokens, wall, spans", [
+    # one core: a, then c (longer path than b), then b's four items, then d: the total work
+    (1, 75, {"a": (0, 10), "c": (10, 30), "b": (30, 70), "d": (70, 75)}),
+    # two: a and c at once; b's first item on a's token at 10, a second on c's at 20, and its
+    # last item alone from 30 to 40; d at 40
+    (2, 45, {"a": (0, 10), "c": (0, 20), "b": (10, 40), "d": (40, 45)}),
+    # four: b's map takes the two idle tokens at 10 and c's at 20
+    (4, 35, {"a": (0, 10), "c": (0, 20), "b": (10, 30), "d": (30, 35)}),
+])
+def test_the_replayed_schedule_is_the_one_worked_out_by_hand(tokens, wall, spans):
+    g, costs = _graph()
+    got, got_spans = simulate(g.stages, g.order, costs, tokens)
+    assert got == pytest.approx(wall)
+    assert got_spans == {k: pytest.approx(v) for k, v in spans.items()}
+
+
+def test_cost_from_a_lock_entry():
+    assert cost_of(None) == Cost(0.0, 1, False)
+    assert cost_of({"wall_time_s": None}) == Cost(0.0, 1, False)
+    assert cost_of({"wall_time_s": 12.0}) == Cost(12.0, 1, True)       # an older lock
+    assert cost_of({"wall_time_s": 5.0, "work_s": 19.5, "map_items": 4}) == Cost(19.5, 4, True)
+    assert Cost(19.5, 4, True).wall(2) == pytest.approx(9.75)
+    assert Cost(30.0, 3, True).wall(2) == pytest.approx(20.0)          # two rounds of 10 s
+
+
+TIMED = """
+    import time
+    from pipeline import stage
+
+    def nap(s):
+        time.sleep(s)
+        return s
+
+    @stage("a", outputs=["o"])
+    def a(ctx):
+        time.sleep(0.4)
+        (ctx.out / "o").write_text("a")
+
+    @stage("b", inputs=["a"], outputs=["o"])
+    def b(ctx):
+        (ctx.out / "o").write_text(str(ctx.map(nap, [0.4] * 4)))
+
+    @stage("c", outputs=["o"])
+    def c(ctx):
+        time.sleep(0.8)
+        (ctx.out / "o").write_text("c")
+
+    @stage("d", inputs=["b", "c"], outputs=["o"])
+    def d(ctx):
+        (ctx.out / "o").write_text("d")
+"""
+
+
+def test_a_run_records_its_work_and_the_plan_reads_it(empty_ws):
+    ws: Workspace = empty_ws
+    ws.write("toy/timed.py", TIMED)
+    ws.write("toy/registry.py", "import toy.timed  # noqa\n")
+    ws.params("")
+    ws.mfm("run", "--jobs", "2", "--workers", "4")
+    st = ws.lock()["stages"]
+    assert st["b"]["map_items"] == 4 and st["a"]["map_items"] == 0
+    assert 1.6 <= st["b"]["work_s"] < 2.4, st["b"]      # four items of 0.4 s, on two cores
+    assert st["b"]["wall_time_s"] < st["b"]["work_s"]
+    assert 0.4 <= st["a"]["work_s"] < 0.8
+    r = ws.mfm("dag", "--critical-path")
+    assert "nothing to run" in r.stdout                  # all up to date
+    ws.write("toy/timed.py", TIMED.replace('write_text("a")', 'write_text("a2")'))
+    r = ws.mfm("dag", "--critical-path", "-j", "1", "-j", "4")
+    out = r.stdout
+    assert "4 would run" in out, out            # one module: its edit reruns all four
+    chain = [line.split()[0] for line in out.splitlines() if line.startswith("    ")]
+    assert chain == ["a", "b", "d"], out
+    one = float(out.split("1 core ")[1].split()[0])
+    assert one == pytest.approx(sum(st[n]["work_s"] for n in "abcd"), abs=0.02)
+    # four cores: a beside c, then three of b's items beside c and the fourth after: two rounds
+    four = float(out.split("4 cores ")[1].split()[0])
+    assert four == pytest.approx(st["a"]["work_s"] + st["b"]["work_s"] / 2 + st["d"]["work_s"],
+                                 abs=0.05)
