@@ -218,6 +218,9 @@ def _plan(eng: Any, targets: list[str], jobs: list[int] | None) -> str:
     w = max(len(n) for n in path)
     for n in path:
         c = costs[n]
+        if n not in reruns:
+            out.append(f"    {n:<{w}}  {'-':>9}  ({str(verdict[n]).replace('_', ' ')})")
+            continue
         cores = f", {c.items} items" if c.items > 1 else ""
         out.append(f"    {n:<{w}}  {_fmt_s(c.wall(c.items)):>9}{cores}")
     levels = sorted(set(jobs or [1, 2, 4, 8, 16, os.cpu_count() or 1]))
