@@ -24,6 +24,24 @@ class TrainConfig:
     batch_size: int = 256
     epochs: int = 15
     precision: str = "fp32"   # "fp32" (reproducible) or "bf16" (autocast; native bf16 CPUs)
+    # the networks' activations in memory: "channels_last" (NHWC: 1.16x the training step of
+    # "contiguous" NCHW on an AMD EPYC, benchmarks/bench_kernels.py) or "contiguous"
+    memory_format: str = "channels_last"
+
+
+MEMORY_FORMATS = ("channels_last", "contiguous")
+
+
+def in_memory_format(cfg: TrainConfig, *nets: nn.Module):
+    """Put ``nets`` in the config's memory format; the torch format their inputs take."""
+    if cfg.memory_format not in MEMORY_FORMATS:
+        raise ValueError(f"memory_format = {cfg.memory_format!r}: expected one of "
+                         f"{', '.join(MEMORY_FORMATS)}")
+    fmt = getattr(torch, cfg.memory_format + ("_format" if cfg.memory_format == "contiguous"
+                                              else ""))
+    for net in nets:
+        net.to(memory_format=fmt)
+    return fmt
 
 
 # -- precision and device ---------------------------------------------------------------------
@@ -154,7 +172,10 @@ def iterate_batches(n: int, batch_size: int, generator: torch.Generator):
 
 
 @torch.no_grad()
-def predict(model: nn.Module, images: torch.Tensor, batch_size: int = 2048) -> torch.Tensor:
+def predict(model: nn.Module, images: torch.Tensor, batch_size: int = 256) -> torch.Tensor:
+    """The model's outputs on ``images`` in eval mode, ``batch_size`` at a time (256: 1.36x the
+    images per second of 2048 on an AMD EPYC, benchmarks/bench_kernels.py; the last bits
+    depend on it)."""
     model.eval()
     return torch.cat([model(images[i: i + batch_size]) for i in range(0, len(images),
                                                                        batch_size)])
@@ -165,13 +186,14 @@ def train_direction(model: TactileCNN, x: torch.Tensor, y: torch.Tensor, x_test:
                     ) -> tuple[list[float], list[float]]:
     """Adam on the MSE (eq. 3.2). Returns the training-batch MSE per iteration and the test
     MSE per epoch (Figure 3.4)."""
+    fmt = in_memory_format(cfg, model)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     batch_mse, test_mse = [], []
     for _ in range(cfg.epochs):
         model.train()
         for idx in iterate_batches(len(x), cfg.batch_size, generator):
             with autocast(cfg.precision, x.device.type):
-                out = model(x[idx])
+                out = model(x[idx].contiguous(memory_format=fmt))
             loss = mse_loss(out.float(), y[idx])
             opt.zero_grad(set_to_none=True)
             loss.backward()
@@ -222,6 +244,8 @@ def train_mve(mean_net: TactileCNN, var_net: TactileCNN, x: torch.Tensor, y: tor
     samples pulled the mean network off and every variance grew: params.toml uses 0.5 and a
     tenth of the learning rate). The variance output's bias starts at log(MSE) of the trained
     mean (Sluijterman et al.)."""
+    fmt = in_memory_format(cfg, mean_net, var_net)
+    x = x.contiguous(memory_format=fmt)
     frozen = FrozenOutputs(mean_net, x)  # phase 2's mean: computed once, not every epoch
     with torch.no_grad():
         resid = ((predict(mean_net, x) - y) ** 2).mean(dim=0)

@@ -137,6 +137,38 @@ def test_same_seed_gives_identical_weights():
     assert blobs[0] == blobs[1]
 
 
+def test_the_memory_format_changes_the_layout_not_the_network():
+    """channels_last (the default, for speed) and contiguous train the same network up to
+    rounding: from one seed, their test predictions agree to well under a degree; an unknown
+    format is refused by name."""
+    import math
+
+    import numpy as np
+    import pytest
+    import torch
+
+    from stages.tactile.cnn import TactileCNN, TrainConfig, predict, train_direction
+    from stages.tactile.evaluation import direction_targets
+
+    rng = np.random.default_rng(3)
+    angles = rng.uniform(0, 2 * math.pi, 300)
+    x = field_images(angles, rng)
+    y = torch.from_numpy(direction_targets(angles))
+    out = {}
+    for fmt in ("channels_last", "contiguous"):
+        g = setup(11)
+        m = TactileCNN()
+        train_direction(m, x, y, x[:50], y[:50],
+                        TrainConfig(batch_size=64, epochs=2, memory_format=fmt), g)
+        p = predict(m, x[:100]).numpy()
+        out[fmt] = np.degrees(np.arctan2(p[:, 0], p[:, 1]))
+    diff = np.abs((out["channels_last"] - out["contiguous"] + 180) % 360 - 180)
+    assert diff.max() < 0.05, diff.max()
+    with pytest.raises(ValueError, match="memory_format = 'nhwc': expected one of"):
+        train_direction(TactileCNN(), x, y, x[:50], y[:50], TrainConfig(memory_format="nhwc"),
+                        setup(1))
+
+
 # -- the frozen mean of MVE phase 2, precision and device ----------------------------------------
 
 
@@ -144,8 +176,9 @@ def _mve_reference(mean_net, var_net, x, y, cfg, variance_epochs, joint_epochs, 
                    joint_lr_factor, joint_beta):
     """MVE phases 2 and 3 the plain way: the frozen mean network rerun on every batch (the
     reference for the cached-outputs version)."""
-    from stages.tactile.cnn import iterate_batches, mve_loss
+    from stages.tactile.cnn import in_memory_format, iterate_batches, mve_loss
 
+    x = x.contiguous(memory_format=in_memory_format(cfg, mean_net, var_net))  # as train_mve
     with torch.no_grad():
         resid = ((predict(mean_net, x) - y) ** 2).mean(dim=0)
         var_net.fc.weight.mul_(0.01)

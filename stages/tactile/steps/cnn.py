@@ -167,7 +167,8 @@ def training_setup(ctx, c: dict) -> tuple[dict, str]:
         device = resolve_device(c["device"])
     except ValueError as e:
         raise MFMError(f"{ctx.name}: tactile.cnn.{e}") from None
-    train = {k: c[k] for k in ("lr", "weight_decay", "batch_size", "epochs", "precision")}
+    train = {k: c[k] for k in ("lr", "weight_decay", "batch_size", "epochs", "precision",
+                               "memory_format")}
     return train, device
 
 
