@@ -21,6 +21,7 @@ from pipeline.hashing import CODE_VERSION
 from stages.report.chapter2 import chapter2
 from stages.report.chapter3 import chapter3
 from stages.report.chapter4 import chapter4
+from stages.report.comparison import FOLDER, STAGES, comparisons
 from stages.report.extras import presses, simulator_checks
 from stages.report.model import BENCH, Report
 from stages.report.provenance import provenance
@@ -32,7 +33,8 @@ INPUTS = ["tactile.record@ch2", "tactile.record@ch3", "tactile.trials@ch3", "tac
 PUBLISHED = Path(__file__).with_name("dissertation.toml")
 
 
-@stage("report", inputs=INPUTS, params=["report"], deps=[CODE_VERSION, *BENCH.values()],
+@stage("report", inputs=INPUTS, params=["report"],
+       deps=[CODE_VERSION, *BENCH.values(), FOLDER],
        outputs=["index.md", "index.html", "numbers.json", "figures/", "tables/"])
 def report(ctx) -> None:
     """Regenerate the dissertation's tables and figures next to the published numbers."""
@@ -58,6 +60,7 @@ def _build(ctx) -> None:
     chapter3(ctx, rep, pub, out)
     chapter4(ctx, rep, pub, out)
     presses(ctx, rep)
+    comparisons(ctx, rep, pub, {s: _metrics(ctx, s) for s in STAGES})
     simulator_checks(ctx, rep, out)
     prov = provenance(ctx, INPUTS)
     rep.numbers["provenance"] = prov
@@ -68,3 +71,11 @@ def _build(ctx) -> None:
     ctx.metrics({"tables": sum(1 for _, b in rep.sections for k, *_ in b if k == "table"),
                  "figures": len(list((out / "figures").glob("*.png"))),
                  "profile": ctx.profile})
+
+
+def _metrics(ctx, stage: str) -> dict:
+    import json
+
+    p = ctx.input(stage, "metrics.json")
+    return json.loads(p.read_text()) if p.is_file() else {}
+
