@@ -62,6 +62,8 @@ def _parser() -> argparse.ArgumentParser:
     d.add_argument("--critical-path", action="store_true",
                    help="the next run's plan from the lock's stage times: what reruns, the "
                         "longest chain, the total work, the predicted wall time at N cores")
+    d.add_argument("--all", action="store_true",
+                   help="with --critical-path: as if every stage reran (a rebuild from nothing)")
     d.add_argument("-j", "--jobs", type=int, action="append", default=None,
                    help="with --critical-path: predict at these core counts (default 1 2 4 8 16 "
                         "and this machine's)")
@@ -182,22 +184,25 @@ def cmd_dag(args: argparse.Namespace) -> int:
     eng = _engine(args, lock_defaults=True)
     names = eng.graph.select(args.targets)
     if args.critical_path:
-        print(_plan(eng, args.targets, args.jobs))
+        print(_plan(eng, args.targets, args.jobs, every=args.all))
         return 0
     print(render_mermaid(eng.graph, names) if args.mermaid else render_text(eng.graph, names))
     return 0
 
 
-def _plan(eng: Any, targets: list[str], jobs: list[int] | None) -> str:
-    """`mfm dag --critical-path`: the next run as a dry run decides it, timed by the lock."""
+def _plan(eng: Any, targets: list[str], jobs: list[int] | None, every: bool = False) -> str:
+    """`mfm dag --critical-path`: the next run as a dry run decides it (``every``: as if every
+    stage reran), timed by the lock."""
     import os
 
     from .plan import Cost, cost_of, critical_path, simulate
     from .states import Result
 
     eng.echo = lambda msg: None
-    rep = eng.run(targets, dry_run=True)
-    verdict = {o.name: o.result for o in rep.outcomes}
+    if every:
+        verdict = {n: Result.WOULD_RUN for n in eng.graph.select(targets)}
+    else:
+        verdict = {o.name: o.result for o in eng.run(targets, dry_run=True).outcomes}
     names = [n for n in eng.graph.select(targets) if n in verdict]
     reruns = [n for n in names if verdict[n] == Result.WOULD_RUN]
     costs = {n: cost_of(eng.lock["stages"].get(n)) if n in reruns else Cost(0.0, 1, True)
@@ -205,7 +210,8 @@ def _plan(eng: Any, targets: list[str], jobs: list[int] | None) -> str:
     counts: dict[str, int] = {}
     for n in names:
         counts[str(verdict[n])] = counts.get(str(verdict[n]), 0) + 1
-    out = [f"the next `mfm run{' ' + ' '.join(targets) if targets else ''}` (profile "
+    what = "a rebuild from nothing of" if every else "the next"
+    out = [f"{what} `mfm run{' ' + ' '.join(targets) if targets else ''}` (profile "
            f"{eng.params.profile}), timed by the lock's last recorded run of each stage:",
            "  " + ", ".join(f"{v} {k.replace('_', ' ')}" for k, v in sorted(counts.items()))]
     if not reruns:

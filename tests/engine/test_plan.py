@@ -97,6 +97,8 @@ def test_a_run_records_its_work_and_the_plan_reads_it(empty_ws):
     assert 0.4 <= st["a"]["work_s"] < 0.8
     r = ws.mfm("dag", "--critical-path")
     assert "nothing to run" in r.stdout                  # all up to date
+    r = ws.mfm("dag", "--critical-path", "--all", "-j", "1")   # as if from nothing
+    assert "a rebuild from nothing" in r.stdout and "4 would run" in r.stdout
     ws.write("toy/timed.py", TIMED.replace('write_text("a")', 'write_text("a2")'))
     r = ws.mfm("dag", "--critical-path", "-j", "1", "-j", "4")
     out = r.stdout
