@@ -13,7 +13,8 @@ costs: a stage starts when its inputs are done and a token is free, ready stages
 (the longest recorded path from the stage to the end of the run, then the topological order),
 a map's further items on tokens no ready stage took, and a token back as soon as nothing of
 the stage runs on it. What it leaves out: the seconds the engine itself spends deciding,
-hashing and storing (measured: about 1 s a stage), and contention for memory bandwidth.
+hashing and storing (not timed: in the rebuild of 2026-12-24 the prediction was 0.5 % short of
+the measured run), and contention for memory bandwidth.
 
 This module decides when things run, never what they compute.
 """
@@ -48,16 +49,22 @@ def cost_of(entry: dict[str, Any] | None) -> Cost:
     return Cost(float(work) if work is not None else wall, items, True)
 
 
-def priorities(stages: dict[str, Stage], names: list[str], costs: dict[str, Cost]
-               ) -> dict[str, float]:
-    """Each stage's longest path to the end of the run (seconds with every core it can use):
-    the scheduler starts the ready stage with the longest one first."""
+def _dependents(stages: dict[str, Stage], names: list[str]) -> dict[str, list[str]]:
+    """Each stage of ``names`` -> the stages of ``names`` that read it, in order."""
     chosen = set(names)
     below: dict[str, list[str]] = {n: [] for n in names}
     for n in names:
         for u in stages[n].upstream:
             if u in chosen:
                 below[u].append(n)
+    return below
+
+
+def priorities(stages: dict[str, Stage], names: list[str], costs: dict[str, Cost]
+               ) -> dict[str, float]:
+    """Each stage's longest path to the end of the run (seconds with every core it can use):
+    the scheduler starts the ready stage with the longest one first."""
+    below = _dependents(stages, names)
     level: dict[str, float] = {}
     for n in reversed(names):                  # topological order: dependents first
         c = costs.get(n, Cost(0.0, 1, False))
@@ -70,7 +77,7 @@ def critical_path(stages: dict[str, Stage], names: list[str], costs: dict[str, C
     """The chain of stages whose recorded times bound the run however many cores it gets."""
     level = priorities(stages, names, costs)
     chosen = set(names)
-    below = {n: [d for d in names if n in stages[d].upstream] for n in names}
+    below = _dependents(stages, names)
     roots = [n for n in names if not any(u in chosen for u in stages[n].upstream)]
     if not roots:
         return []
@@ -102,6 +109,7 @@ def simulate(stages: dict[str, Stage], names: list[str], costs: dict[str, Cost],
     spans: dict[str, tuple[float, float]] = {}
     events: list[tuple[float, int, str]] = []    # (end time, seq, stage) of items in flight
     seq = 0
+    below = _dependents(stages, names)
 
     def start_item(r: _Running) -> None:
         nonlocal seq
@@ -136,9 +144,8 @@ def simulate(stages: dict[str, Stage], names: list[str], costs: dict[str, Cost],
             free += 1
             del running[n]
             spans[n] = (spans[n][0], now)
-            for d in names:
-                if n in waiting[d]:
-                    waiting[d].discard(n)
-                    if not waiting[d] and d not in spans:
-                        heapq.heappush(ready, (-level[d], order[d], d))
+            for d in below[n]:
+                waiting[d].discard(n)
+                if not waiting[d] and d not in spans:
+                    heapq.heappush(ready, (-level[d], order[d], d))
     return now, spans
