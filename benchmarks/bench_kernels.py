@@ -1,11 +1,14 @@
 """Training kernels on the paper fold's shape (issue 34, item 3): what the CPU path gains from
-channels_last, from torch.compile (inductor's CPU code), and from a larger test-time batch.
+channels_last, from the convolutions' gradients as matrix products (tactile.cnn.conv_grad =
+"gemm", on channels_last), from torch.compile (inductor's CPU code), and from a larger
+test-time batch.
 
 Every figure is a ratio against the bare loop timed in the same run, interleaved (rounds of
 each variant in turn), at the stage's settings: one thread, deterministic algorithms, batch 256,
 one input channel, Adam. A variant is worth keeping at >= 1.1x. torch.compile's compile time is
-reported beside its ratio, with what it costs a paper fold (about 14,900 training steps: 15
-epochs of ~254,000 images at 256) and the ten fold processes of a rebuild (each compiles anew).
+reported beside its ratio, with what it costs a paper fold (2,985 training steps: 15 epochs
+of 199 batches, ~50,800 training images at 256) and the ten fold processes of a rebuild (each
+compiles anew; inductor's on-disk cache makes a second run's compile shorter).
 Results in benchmarks/results/kernels.json, the CPU model beside every absolute time.
 """
 
@@ -19,8 +22,14 @@ from common import REPO, write_result
 
 sys.path.insert(0, str(REPO))
 
-BATCH, STEPS, ROUNDS = 256, 60, 5
-FOLD_STEPS = 15 * 254_000 // BATCH
+BATCH, STEPS, ROUNDS = 256, 10, 20   # short rounds, interleaved: a neighbour's burst hits
+#                                     every variant of its round alike
+PREDICT_ROUNDS = 5                   # each round 12,800 images at each batch size
+FOLD_STEPS = 15 * 199
+
+
+def paired(a: list[float], b: list[float]) -> float:
+    return statistics.median(x / y for x, y in zip(a, b, strict=True))
 
 
 def main() -> None:
@@ -49,12 +58,18 @@ def main() -> None:
             return STEPS / (time.perf_counter() - t)
         return run
 
-    variants = {"bare": stepper(TactileCNN()),
-                "channels_last": stepper(TactileCNN().to(memory_format=torch.channels_last),
-                                         torch.channels_last)}
+    def net(conv_grad="onednn", layout=torch.contiguous_format):
+        m = TactileCNN().to(memory_format=layout)
+        m.conv_grad = conv_grad
+        return m
+
+    cl = torch.channels_last
+    variants = {"bare": stepper(net()),
+                "channels_last": stepper(net(layout=cl), cl),
+                "channels_last+gemm_grad": stepper(net("gemm", cl), cl)}
     compile_s, compile_error = None, None
     try:
-        compiled = torch.compile(TactileCNN())
+        compiled = torch.compile(net())
         run = stepper(compiled)
         t = time.perf_counter()
         run()                                   # the first pass compiles forward and backward
@@ -71,7 +86,10 @@ def main() -> None:
     med = {k: statistics.median(v) for k, v in rates.items()}
     doc = {"threads": 1, "batch": BATCH, "steps_per_round": STEPS, "rounds": ROUNDS,
            "steps_per_s_median": {k: round(v, 1) for k, v in med.items()},
-           "ratio_to_bare": {k: round(v / med["bare"], 3) for k, v in med.items()},
+           # each ratio the median over the rounds of the ratio within a round (paired)
+           "ratio_to_bare": {k: round(paired(v, rates["bare"]), 3) for k, v in rates.items()},
+           "gemm_grad_ratio_to_channels_last": round(paired(rates["channels_last+gemm_grad"],
+                                                            rates["channels_last"]), 3),
            "torch_compile_s": None if compile_s is None else round(compile_s, 1),
            "torch_compile_error": compile_error, "torch": torch.__version__}
     if compile_s is not None:
@@ -84,7 +102,7 @@ def main() -> None:
     pred: dict[int, list[float]] = {b: [] for b in (256, 2048, 8192)}
     for b in pred:
         predict(m, xt[:b], batch_size=b)
-    for _ in range(ROUNDS):
+    for _ in range(PREDICT_ROUNDS):
         for b in pred:
             t = time.perf_counter()
             predict(m, xt, batch_size=b)

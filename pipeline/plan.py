@@ -60,15 +60,23 @@ def _dependents(stages: dict[str, Stage], names: list[str]) -> dict[str, list[st
     return below
 
 
+# a stage no run has timed counts this much in the priorities (not in the work or the wall
+# time): with nothing recorded (a rebuild from nothing) the longest chain of stages goes first,
+# so the tactile recordings that start the networks' chain do not wait behind the DLO stages;
+# beside recorded times it is too small to change an order
+UNKNOWN_S = 1e-3
+
+
 def priorities(stages: dict[str, Stage], names: list[str], costs: dict[str, Cost]
                ) -> dict[str, float]:
-    """Each stage's longest path to the end of the run (seconds with every core it can use):
-    the scheduler starts the ready stage with the longest one first."""
+    """Each stage's longest path to the end of the run (seconds with every core it can use; an
+    untimed stage UNKNOWN_S): the scheduler starts the ready stage with the longest one first."""
     below = _dependents(stages, names)
     level: dict[str, float] = {}
     for n in reversed(names):                  # topological order: dependents first
         c = costs.get(n, Cost(0.0, 1, False))
-        level[n] = c.wall(c.items) + max((level[d] for d in below[n]), default=0.0)
+        own = c.wall(c.items) if c.known else UNKNOWN_S
+        level[n] = own + max((level[d] for d in below[n]), default=0.0)
     return level
 
 

@@ -27,9 +27,26 @@ class TrainConfig:
     # the networks' activations in memory: "channels_last" (NHWC: 1.16x the training step of
     # "contiguous" NCHW on an AMD EPYC, benchmarks/bench_kernels.py) or "contiguous"
     memory_format: str = "channels_last"
+    # how training computes the convolutions' gradients: "gemm" (the weight gradients, and
+    # conv3's input gradient, as one matrix product over the layer's patches: 1.1-1.25x the
+    # fp32 training step on an AMD EPYC, benchmarks/bench_kernels.py) or "onednn" (autograd's
+    # own convolution backward: the published runs before 2026-12-24's second rerun). The
+    # forward pass, and with it every prediction, is the same in both.
+    conv_grad: str = "gemm"
 
 
 MEMORY_FORMATS = ("channels_last", "contiguous")
+CONV_GRADS = ("gemm", "onednn")
+
+
+def prepare(cfg: TrainConfig, *nets: nn.Module):
+    """Put ``nets`` in the config's memory format and gradient path for training; the torch
+    memory format their inputs take."""
+    if cfg.conv_grad not in CONV_GRADS:
+        raise ValueError(f"conv_grad = {cfg.conv_grad!r}: expected one of {', '.join(CONV_GRADS)}")
+    for net in nets:
+        net.conv_grad = cfg.conv_grad
+    return in_memory_format(cfg, *nets)
 
 
 def in_memory_format(cfg: TrainConfig, *nets: nn.Module):
@@ -103,6 +120,63 @@ def resolve_device(device: str) -> str:
     return device
 
 
+# -- the convolutions' gradients by matrix products ---------------------------------------------
+
+
+def patches(x: torch.Tensor, conv: nn.Conv2d, out_hw: tuple[int, int]) -> torch.Tensor:
+    """The input patches each output pixel of ``conv`` sees, one row per (image, row, column)
+    of the output, ordered (kernel row, kernel column, channel): what the weight multiplies."""
+    (k, _), (s, _), (p, _) = conv.kernel_size, conv.stride, conv.padding
+    xh = F.pad(x.permute(0, 2, 3, 1), (0, 0, p, p, p, p))         # N, H, W, C (padded)
+    n, _, _, c = xh.shape
+    sn, sh, sw, sc = xh.stride()
+    oh, ow = out_hw
+    return xh.as_strided((n, oh, ow, k, k, c), (sn, s * sh, s * sw, sh, sw, sc)
+                         ).reshape(n * oh * ow, k * k * c)
+
+
+class _GemmGradConv(torch.autograd.Function):
+    """``conv``'s forward as it is (oneDNN); its backward as matrix products: the weight
+    gradient is grad_out^T @ patches, the bias gradient grad_out's sum, and the input gradient
+    either oneDNN's (``gemm_input=False``) or grad_out @ W scattered back over the patches.
+
+    Why: at this network's shapes (batch 256, 10 x 10 and 5 x 5 inputs, 4 x 4 kernels) oneDNN's
+    weight gradient runs at a fraction of the matrix product's speed on one core (conv3: 36 ms
+    against 15 ms on an AMD EPYC). The two agree up to rounding (tests/tactile/test_cnn.py,
+    against autograd's convolution in float64)."""
+
+    @staticmethod
+    def forward(ctx, x, weight, bias, conv, gemm_input):
+        ctx.save_for_backward(x, weight)
+        ctx.conv, ctx.gemm_input = conv, gemm_input
+        return F.conv2d(x, weight, bias, conv.stride, conv.padding)
+
+    @staticmethod
+    def backward(ctx, grad_out):
+        x, weight = ctx.saved_tensors
+        conv = ctx.conv
+        n, c_out, oh, ow = grad_out.shape
+        c_in, k, s, p = x.shape[1], conv.kernel_size[0], conv.stride[0], conv.padding[0]
+        g = grad_out.permute(0, 2, 3, 1).reshape(n * oh * ow, c_out)
+        grad_w = (g.t() @ patches(x, conv, (oh, ow))).view(c_out, k, k, c_in).permute(0, 3, 1, 2)
+        grad_x = None
+        if ctx.needs_input_grad[0]:
+            if ctx.gemm_input:
+                cols = (g @ weight.permute(0, 2, 3, 1).reshape(c_out, k * k * c_in)
+                        ).view(n, oh, ow, k, k, c_in)
+                h, w = x.shape[2:]
+                xp = grad_out.new_zeros(n, h + 2 * p, w + 2 * p, c_in)
+                for i in range(k):
+                    for j in range(k):
+                        xp[:, i: i + s * oh: s, j: j + s * ow: s] += cols[:, :, :, i, j]
+                grad_x = xp[:, p: p + h, p: p + w].permute(0, 3, 1, 2)
+            else:
+                grad_x = torch.ops.aten.convolution_backward(
+                    grad_out, x, weight, None, list(conv.stride), list(conv.padding),
+                    list(conv.dilation), False, [0, 0], conv.groups, [True, False, False])[0]
+        return grad_x, grad_w, g.sum(0), None, None
+
+
 # -- the network ---------------------------------------------------------------------------------
 
 
@@ -128,12 +202,22 @@ class TactileCNN(nn.Module):
         self.bn3 = nn.BatchNorm2d(256)
         self.fc = nn.Linear(256 * 2 * 2, 2)
         self.register_buffer("scale", torch.ones(()))
+        self.conv_grad = "gemm"        # how training computes the gradients (TrainConfig)
+
+    def _conv(self, conv: nn.Conv2d, x: torch.Tensor, gemm_input: bool) -> torch.Tensor:
+        if (self.conv_grad == "gemm" and torch.is_grad_enabled() and conv.weight.requires_grad
+                and x.device.type == "cpu" and x.dtype == torch.float32
+                and not torch.is_autocast_enabled("cpu")):
+            return _GemmGradConv.apply(x, conv.weight, conv.bias, conv, gemm_input)
+        return conv(x)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         x = x / self.scale
-        x = F.leaky_relu(self.conv1(x))
-        x = F.leaky_relu(self.bn2(self.conv2(x)))
-        x = F.leaky_relu(self.bn3(self.conv3(x)))
+        # the input gradient by matrix product only where it gains (conv3: 5 x 5 -> 2 x 2);
+        # conv1 needs none (the images are no parameters)
+        x = F.leaky_relu(self._conv(self.conv1, x, False))
+        x = F.leaky_relu(self.bn2(self._conv(self.conv2, x, False)))
+        x = F.leaky_relu(self.bn3(self._conv(self.conv3, x, True)))
         out = self.fc(x.flatten(1))
         if self.head == "direction":
             return F.normalize(out, dim=1)   # (sin, cos) on the unit circle
@@ -186,7 +270,7 @@ def train_direction(model: TactileCNN, x: torch.Tensor, y: torch.Tensor, x_test:
                     ) -> tuple[list[float], list[float]]:
     """Adam on the MSE (eq. 3.2). Returns the training-batch MSE per iteration and the test
     MSE per epoch (Figure 3.4)."""
-    fmt = in_memory_format(cfg, model)
+    fmt = prepare(cfg, model)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     batch_mse, test_mse = [], []
     for _ in range(cfg.epochs):
@@ -244,7 +328,7 @@ def train_mve(mean_net: TactileCNN, var_net: TactileCNN, x: torch.Tensor, y: tor
     samples pulled the mean network off and every variance grew: params.toml uses 0.5 and a
     tenth of the learning rate). The variance output's bias starts at log(MSE) of the trained
     mean (Sluijterman et al.)."""
-    fmt = in_memory_format(cfg, mean_net, var_net)
+    fmt = prepare(cfg, mean_net, var_net)
     x = x.contiguous(memory_format=fmt)
     frozen = FrozenOutputs(mean_net, x)  # phase 2's mean: computed once, not every epoch
     with torch.no_grad():

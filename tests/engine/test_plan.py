@@ -47,6 +47,19 @@ def test_the_replayed_schedule_is_the_one_worked_out_by_hand(tokens, wall, spans
     assert got_spans == {k: pytest.approx(v) for k, v in spans.items()}
 
 
+def test_without_recorded_times_the_longest_chain_of_stages_goes_first():
+    """A rebuild from nothing has no times: the root of the longest chain (a -> b -> d) ranks
+    above a root with one dependent (c) and above the topological order; one timed stage
+    outweighs any number of untimed ones."""
+    g, _ = _graph()
+    unknown = {n: Cost(0.0, 1, False) for n in g.order}
+    level = priorities(g.stages, g.order, unknown)
+    assert level["a"] > level["c"] > level["d"] and level["a"] > level["b"]
+    assert level["a"] == pytest.approx(3e-3) and level["c"] == pytest.approx(2e-3)
+    level = priorities(g.stages, g.order, {**unknown, "c": Cost(1.0, 1, True)})
+    assert level["c"] > level["a"]
+
+
 def test_cost_from_a_lock_entry():
     assert cost_of(None) == Cost(0.0, 1, False)
     assert cost_of({"wall_time_s": None}) == Cost(0.0, 1, False)

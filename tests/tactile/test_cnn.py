@@ -275,3 +275,78 @@ def test_device_auto_is_the_cpu_without_cuda(monkeypatch):
         resolve_device("cuda")
     with pytest.raises(ValueError, match='expected "auto", "cpu" or "cuda"'):
         resolve_device("tpu")
+
+
+# -- the convolutions' gradients by matrix products -----------------------------------------------
+
+
+def test_the_gemm_gradients_equal_autograds_convolution_in_float64():
+    """The weight, bias and input gradients of the matrix-product backward (both input paths)
+    against autograd's own convolution backward, in float64, at the three layers' shapes and at
+    a stride, padding and kernel the network does not use; contiguous and channels_last."""
+    import torch
+    from torch.nn import functional as F
+
+    from stages.tactile.cnn import _GemmGradConv
+
+    torch.manual_seed(0)
+    for c_in, c_out, hw, k, s, p in [(1, 64, 20, 4, 2, 1), (64, 128, 10, 4, 2, 1),
+                                     (128, 256, 5, 4, 2, 1), (3, 5, 9, 3, 1, 2)]:
+        conv = torch.nn.Conv2d(c_in, c_out, k, stride=s, padding=p).double()
+        for fmt in (torch.contiguous_format, torch.channels_last):
+            x = torch.randn(6, c_in, hw, hw, dtype=torch.float64).contiguous(memory_format=fmt)
+            x.requires_grad_(True)
+            conv.to(memory_format=fmt)
+            out_ref = F.conv2d(x, conv.weight, conv.bias, s, p)
+            go = torch.randn_like(out_ref)
+            ref = torch.autograd.grad(out_ref, (x, conv.weight, conv.bias), go)
+            for gemm_input in (False, True):
+                out = _GemmGradConv.apply(x, conv.weight, conv.bias, conv, gemm_input)
+                assert torch.equal(out, out_ref)
+                got = torch.autograd.grad(out, (x, conv.weight, conv.bias), go)
+                for name, a, b in zip(("input", "weight", "bias"), got, ref, strict=True):
+                    assert a.shape == b.shape, name
+                    assert torch.allclose(a, b, rtol=1e-10, atol=1e-10), (name, c_in, k, s, p)
+
+
+def test_the_gradient_path_is_training_only_and_onednn_is_autograds_own():
+    """conv_grad changes the gradients, never the forward pass: predictions of one network are
+    bitwise the same under both; "onednn" trains exactly as the plain autograd network (the
+    previous bits); the two train the same network up to rounding; an unknown path is named."""
+    import math
+
+    import numpy as np
+    import pytest
+    import torch
+
+    from stages.tactile.cnn import TactileCNN, TrainConfig, predict, train_direction
+    from stages.tactile.evaluation import direction_targets
+
+    rng = np.random.default_rng(5)
+    angles = rng.uniform(0, 2 * math.pi, 300)
+    x = field_images(angles, rng)
+    y = torch.from_numpy(direction_targets(angles))
+    m = TactileCNN()
+    a = predict(m, x[:64])
+    m.conv_grad = "onednn"
+    assert torch.equal(predict(m, x[:64]), a)
+
+    class Plain(TactileCNN):          # the network as it was: autograd's convolutions only
+        def _conv(self, conv, x, gemm_input):
+            return conv(x)
+
+    out = {}
+    for name, cls, grad in (("gemm", TactileCNN, "gemm"), ("onednn", TactileCNN, "onednn"),
+                            ("plain", Plain, "gemm")):
+        g = setup(13)
+        net = cls()
+        train_direction(net, x, y, x[:50], y[:50],
+                        TrainConfig(batch_size=64, epochs=2, conv_grad=grad), g)
+        out[name] = predict(net, x[:100]).numpy()
+    assert np.array_equal(out["onednn"], out["plain"])
+    deg = {k: np.degrees(np.arctan2(v[:, 0], v[:, 1])) for k, v in out.items()}
+    diff = np.abs((deg["gemm"] - deg["onednn"] + 180) % 360 - 180)
+    assert 0 < diff.max() < 0.05, diff.max()
+    with pytest.raises(ValueError, match="conv_grad = 'mkl': expected one of"):
+        train_direction(TactileCNN(), x, y, x[:50], y[:50], TrainConfig(conv_grad="mkl"),
+                        setup(1))

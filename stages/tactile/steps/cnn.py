@@ -168,7 +168,7 @@ def training_setup(ctx, c: dict) -> tuple[dict, str]:
     except ValueError as e:
         raise MFMError(f"{ctx.name}: tactile.cnn.{e}") from None
     train = {k: c[k] for k in ("lr", "weight_decay", "batch_size", "epochs", "precision",
-                               "memory_format")}
+                               "memory_format", "conv_grad")}
     return train, device
 
 
