@@ -491,12 +491,24 @@ class Engine:
             budget = max(1, jobs or os.cpu_count() or 1)
             return Scheduler(self, names, forced, budget, keep_going, dry_run).run(t0)
 
-    def eta(self, names: list[str]) -> str:
-        prev = [self.lock["stages"].get(n, {}).get("wall_time_s") for n in names]
-        known = [p for p in prev if p]
-        if not known:
+    def eta(self, names: list[str], jobs: int, elapsed: dict[str, float] | None = None) -> str:
+        """How long until ``names`` (in topological order) are done on ``jobs`` cores: the
+        scheduler's replay (pipeline/plan.py) on the lock's recorded costs, a running stage
+        (``elapsed``: its seconds so far) counted with what is left of its recorded work."""
+        from .plan import Cost, cost_of, simulate
+
+        costs: dict[str, Cost] = {}
+        for n in names:
+            c = cost_of(self.lock["stages"].get(n))
+            done = (elapsed or {}).get(n)
+            if c.known and done is not None:
+                left = max(0.0, 1.0 - done / max(c.wall(jobs), 1e-9))
+                c = Cost(c.work_s * left, c.items, True)
+            costs[n] = c
+        if not any(c.known for c in costs.values()):
             return ""
-        return f", ETA ~{sum(known):.0f} s from the last run's times"
+        wall, _ = simulate(self.graph.stages, names, costs, jobs)
+        return f", ETA ~{wall:.0f} s on {jobs} core{'s' if jobs > 1 else ''} from the last run's times"
 
     def record_frozen(self, st: Stage, d: Decision) -> None:
         """Keep the lock's record of a frozen raw output in step with what is on disk.

@@ -193,8 +193,11 @@ class Scheduler:
                 return False
             eng.echo(f"[{self.counter}/{total}] restored {name} from the run-cache")
             return False
+        now = time.perf_counter()
+        elapsed = {r.name: now - r.started for r in self.running.values()}
+        left = set(self.pending) | set(elapsed) | {name}
         eng.echo(f"[{self.counter}/{total}] running {name}: {why}"
-                 f"{eng.eta(self.pending + [name])}")
+                 f"{eng.eta([n for n in self.names if n in left], self.jobs, elapsed)}")
         r = spawn(eng, st, d, Tokens(self.tokens, slot))
         self.running[r.proc.sentinel] = r
         return True

@@ -124,3 +124,8 @@ def test_a_run_records_its_work_and_the_plan_reads_it(empty_ws):
     four = float(out.split("4 cores ")[1].split()[0])
     assert four == pytest.approx(st["a"]["work_s"] + st["b"]["work_s"] / 2 + st["d"]["work_s"],
                                  abs=0.05)
+    # the run's ETA is the same replay: at its first stage nothing has run, so one core's
+    # prediction is the total work
+    r = ws.mfm("run", "--jobs", "1")
+    eta = [line for line in (r.stdout + r.stderr).splitlines() if "ETA ~" in line]
+    assert eta and f"ETA ~{one:.0f} s on 1 core from" in eta[0], eta
