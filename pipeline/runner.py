@@ -508,7 +508,8 @@ class Engine:
         if not any(c.known for c in costs.values()):
             return ""
         wall, _ = simulate(self.graph.stages, names, costs, jobs)
-        return f", ETA ~{wall:.0f} s on {jobs} core{'s' if jobs > 1 else ''} from the last run's times"
+        cores = f"{jobs} core{'s' if jobs > 1 else ''}"
+        return f", ETA ~{wall:.0f} s on {cores} from the last run's times"
 
     def record_frozen(self, st: Stage, d: Decision) -> None:
         """Keep the lock's record of a frozen raw output in step with what is on disk.
