@@ -10,6 +10,11 @@ reported beside its ratio, with what it costs a paper fold (2,985 training steps
 of 199 batches, ~50,800 training images at 256) and the ten fold processes of a rebuild (each
 compiles anew; inductor's on-disk cache makes a second run's compile shorter).
 Results in benchmarks/results/kernels.json, the CPU model beside every absolute time.
+
+The kernels run under the instruction-set pin the stages run under (`--isa portable`, the
+params' default: ATen and oneDNN at AVX2, MKL_CBWR = COMPATIBLE; pipeline/process.py), or
+with each library's own dispatch (`--isa native`, results/kernels-native.json): the GEMM
+gradients are MKL products, and MKL's compatible branch is what decides whether they gain.
 """
 
 from __future__ import annotations
@@ -33,6 +38,16 @@ def paired(a: list[float], b: list[float]) -> float:
 
 
 def main() -> None:
+    import argparse
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--isa", choices=("portable", "native"), default="portable",
+                    help="the params' isa the kernels run under (default: portable, as the "
+                         "stages run)")
+    isa = ap.parse_args().isa
+    from pipeline.process import pin_isa
+
+    pin_isa(isa)                                # before torch is loaded, as a stage does
     import torch
 
     from stages.tactile.cnn import TactileCNN, mse_loss, predict
@@ -84,7 +99,7 @@ def main() -> None:
         for k, run in variants.items():
             rates[k].append(run())
     med = {k: statistics.median(v) for k, v in rates.items()}
-    doc = {"threads": 1, "batch": BATCH, "steps_per_round": STEPS, "rounds": ROUNDS,
+    doc = {"isa": isa, "threads": 1, "batch": BATCH, "steps_per_round": STEPS, "rounds": ROUNDS,
            "steps_per_s_median": {k: round(v, 1) for k, v in med.items()},
            # each ratio the median over the rounds of the ratio within a round (paired)
            "ratio_to_bare": {k: round(paired(v, rates["bare"]), 3) for k, v in rates.items()},
@@ -110,7 +125,7 @@ def main() -> None:
     pm = {b: statistics.median(v) for b, v in pred.items()}
     doc["predict_images_per_s_median"] = {str(b): round(v) for b, v in pm.items()}
     doc["predict_ratio_to_2048"] = {str(b): round(v / pm[2048], 3) for b, v in pm.items()}
-    write_result("kernels", doc)
+    write_result("kernels" if isa == "portable" else "kernels-native", doc)
 
 
 if __name__ == "__main__":

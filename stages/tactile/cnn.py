@@ -27,12 +27,12 @@ class TrainConfig:
     # the networks' activations in memory: "channels_last" (NHWC: 1.16x the training step of
     # "contiguous" NCHW on an AMD EPYC, benchmarks/bench_kernels.py) or "contiguous"
     memory_format: str = "channels_last"
-    # how training computes the convolutions' gradients: "gemm" (the weight gradients, and
-    # conv3's input gradient, as one matrix product over the layer's patches: 1.1-1.25x the
-    # fp32 training step on an AMD EPYC, benchmarks/bench_kernels.py) or "onednn" (autograd's
-    # own convolution backward: the published runs before 2026-12-24's second rerun). The
-    # forward pass, and with it every prediction, is the same in both.
-    conv_grad: str = "gemm"
+    # how training computes the convolutions' gradients: "onednn" (autograd's own convolution
+    # backward) or "gemm" (the weight gradients, and conv3's input gradient, as one matrix
+    # product over the layer's patches: 1.17x the fp32 step on an AMD EPYC with isa = "native",
+    # but 0.66x under the portable pin, whose MKL_CBWR = COMPATIBLE runs MKL's GEMM 4x slower;
+    # benchmarks/bench_kernels.py --isa). The forward pass, and every prediction, is the same.
+    conv_grad: str = "onednn"
 
 
 MEMORY_FORMATS = ("channels_last", "contiguous")
@@ -142,8 +142,10 @@ class _GemmGradConv(torch.autograd.Function):
 
     Why: at this network's shapes (batch 256, 10 x 10 and 5 x 5 inputs, 4 x 4 kernels) oneDNN's
     weight gradient runs at a fraction of the matrix product's speed on one core (conv3: 36 ms
-    against 15 ms on an AMD EPYC). The two agree up to rounding (tests/tactile/test_cnn.py,
-    against autograd's convolution in float64)."""
+    against 15 ms on an AMD EPYC, with MKL's own dispatch: under isa = "portable" MKL runs its
+    compatible branch and the product is ~4x slower, so this is for isa = "native"). The two
+    agree up to rounding (tests/tactile/test_cnn.py, against autograd's convolution in
+    float64)."""
 
     @staticmethod
     def forward(ctx, x, weight, bias, conv, gemm_input):
@@ -202,7 +204,7 @@ class TactileCNN(nn.Module):
         self.bn3 = nn.BatchNorm2d(256)
         self.fc = nn.Linear(256 * 2 * 2, 2)
         self.register_buffer("scale", torch.ones(()))
-        self.conv_grad = "gemm"        # how training computes the gradients (TrainConfig)
+        self.conv_grad = "onednn"      # how training computes the gradients (TrainConfig)
 
     def _conv(self, conv: nn.Conv2d, x: torch.Tensor, gemm_input: bool) -> torch.Tensor:
         if (self.conv_grad == "gemm" and torch.is_grad_enabled() and conv.weight.requires_grad

@@ -328,7 +328,7 @@ def test_the_gradient_path_is_training_only_and_onednn_is_autograds_own():
     y = torch.from_numpy(direction_targets(angles))
     m = TactileCNN()
     a = predict(m, x[:64])
-    m.conv_grad = "onednn"
+    m.conv_grad = "gemm"
     assert torch.equal(predict(m, x[:64]), a)
 
     class Plain(TactileCNN):          # the network as it was: autograd's convolutions only
