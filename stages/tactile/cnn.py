@@ -29,7 +29,7 @@ class TrainConfig:
     memory_format: str = "channels_last"
     # how training computes the convolutions' gradients: "onednn" (autograd's own convolution
     # backward) or "gemm" (the weight gradients, and conv3's input gradient, as one matrix
-    # product over the layer's patches: 1.17x the fp32 step on an AMD EPYC with isa = "native",
+    # product over the layer's patches: 1.14-1.17x the fp32 step, AMD EPYC, isa = "native",
     # but 0.66x under the portable pin, whose MKL_CBWR = COMPATIBLE runs MKL's GEMM 4x slower;
     # benchmarks/bench_kernels.py --isa). The forward pass, and every prediction, is the same.
     conv_grad: str = "onednn"

@@ -129,3 +129,5 @@ def test_a_run_records_its_work_and_the_plan_reads_it(empty_ws):
     r = ws.mfm("run", "--jobs", "1")
     eta = [line for line in (r.stdout + r.stderr).splitlines() if "ETA ~" in line]
     assert eta and f"ETA ~{one:.0f} s on 1 core from" in eta[0], eta
+    secs = float(eta[0].split("ETA ~")[1].split()[0])
+    assert abs(secs - sum(st[n]["work_s"] for n in "abcd")) <= 0.5 + 1e-9, eta   # rounded
