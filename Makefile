@@ -6,23 +6,25 @@ BIN    := $(VENV)/bin
 # torch first, pinned: 2.13.0 is the CPU build that lies on this machine's disk; any other
 # spec would pull a multi-GB CUDA build from the registry.
 TORCH  := torch==2.13.0
+# every package at the version the manifest and the run-cache were made with (constraints.txt)
+PIN    := -c constraints.txt
 RUNTIME_STAMP := $(VENV)/.mfm-runtime
 DEV_STAMP     := $(VENV)/.mfm-dev
 
-.PHONY: setup repro smoke test test-fast lint bench clean-venv
+.PHONY: setup repro smoke test test-fast lint bench clean-venv constraints
 .DEFAULT_GOAL := test
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 
-$(RUNTIME_STAMP): pyproject.toml | $(BIN)/python
-	$(BIN)/pip install --quiet $(TORCH)
-	$(BIN)/pip install --quiet -e . --config-settings editable_mode=compat
+$(RUNTIME_STAMP): pyproject.toml constraints.txt | $(BIN)/python
+	$(BIN)/pip install --quiet $(PIN) $(TORCH)
+	$(BIN)/pip install --quiet $(PIN) -e . --config-settings editable_mode=compat
 	touch $@
 
-$(DEV_STAMP): pyproject.toml $(RUNTIME_STAMP)
-	$(BIN)/pip install --quiet -e '.[dev,dask]' --config-settings editable_mode=compat
+$(DEV_STAMP): pyproject.toml constraints.txt $(RUNTIME_STAMP)
+	$(BIN)/pip install --quiet $(PIN) -e '.[dev,dask]' --config-settings editable_mode=compat
 	touch $@
 
 setup: $(RUNTIME_STAMP)
@@ -54,3 +56,10 @@ bench: $(DEV_STAMP)
 
 clean-venv:
 	rm -rf $(VENV)
+
+# after installing newer versions on purpose: write the venv's versions as the pins (the header
+# comment kept); then refresh tests/smoke_manifest.json from a smoke run
+constraints: $(DEV_STAMP)
+	{ grep '^#' constraints.txt; $(BIN)/pip freeze --exclude-editable \
+	    | sed 's/^\(torch==[^+]*\)+.*/\1/'; } > constraints.txt.tmp
+	mv constraints.txt.tmp constraints.txt

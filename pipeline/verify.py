@@ -35,7 +35,10 @@ from .workspace import Layout, RunLock, make_writable_and_remove
 def _env_diff(old: dict[str, Any] | None, new: dict[str, Any]) -> list[str]:
     if not old:
         return []
-    return [f"{k}: recorded {old.get(k)!r}, now {new.get(k)!r}"
+    def said(v: Any) -> str:
+        return "not recorded" if v is None else repr(v)
+
+    return [f"{k}: recorded {said(old.get(k))}, now {said(new.get(k))}"
             for k in sorted(set(old) | set(new)) if old.get(k) != new.get(k)]
 
 

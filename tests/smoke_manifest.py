@@ -35,6 +35,30 @@ def kind_of(env: dict | None) -> str:
     return "unknown" if k is None else f"{k[0]} [{' '.join(k[1])}]"
 
 
+def packages(lock: dict) -> dict[str, str]:
+    """{distribution: version} the lock's stages ran with (the lock's environment; the first
+    stage that records one wins: one run installs one set)."""
+    sys.path.insert(0, str(HERE.parent))
+    from pipeline.lockfile import OUTPUT_PACKAGES
+
+    for e in sorted(lock["stages"].items()):
+        env = e[1].get("env")
+        if env:
+            return {d: env[d] for d in ("torch", "numpy", *OUTPUT_PACKAGES) if env.get(d)}
+    return {}
+
+
+def drift(lock: dict, kind: str) -> list[str]:
+    """The packages whose version differs from those the manifest's entry for ``kind`` was made
+    with, said as "name recorded -> now" (empty when none does or the entry records none)."""
+    want = load()["kinds"].get(kind, {}).get("packages") or {}
+    if not want:
+        return []
+    have = packages(lock)
+    return [f"{d} {want.get(d, 'absent')} -> {have.get(d, 'absent')}"
+            for d in sorted(set(want) | set(have)) if want.get(d) != have.get(d)]
+
+
 def observed(lock: dict) -> tuple[str, dict[str, str], dict[str, str]]:
     """(CPU kind, {stage: outputs hash}, {stage: isa}) of a smoke workspace's lock."""
     stages = lock["stages"]
@@ -77,7 +101,8 @@ def main() -> int:
         return 2
     kind, hashes, isas = observed(lock)
     doc = load()
-    doc["kinds"][kind] = {"stages": hashes, "isa": sorted(set(isas.values()))}
+    doc["kinds"][kind] = {"stages": hashes, "isa": sorted(set(isas.values())),
+                          "packages": packages(lock)}
     MANIFEST.write_text(json.dumps(doc, indent=1, sort_keys=True) + "\n")
     print(f"smoke manifest: {len(hashes)} stages recorded for {kind}")
     return 0

@@ -7,6 +7,7 @@ import json
 from pathlib import Path
 
 from pipeline.hashing import code_version
+from pipeline.lockfile import OUTPUT_PACKAGES
 
 
 def provenance(ctx, inputs: list[str]) -> dict:
@@ -28,7 +29,8 @@ def provenance(ctx, inputs: list[str]) -> dict:
     raw = {n: s["outputs_hash"] for n, s in stages.items() if ".record" in n}
     return {"profile": ctx.profile, "code_version": version, "lock_hash_inputs": digest,
             "raw_data_hashes": raw, "raw_log_dates": _log_dates(ctx),
-            "environment": {k: env.get(k) for k in ("python", "numpy", "platform", "cpu")},
+            "environment": {k: env.get(k) for k in ("python", "platform", "cpu", "torch", "numpy",
+                                                    *OUTPUT_PACKAGES) if k in env},
             "upstream": stages}
 
 

@@ -161,10 +161,15 @@ def test_the_smoke_outputs_match_the_manifest_of_this_cpu_kind(smoke):
     kind, diffs, must = sm.compare(smoke.lock(), (CHECKPOINT / "model.ckpt.index").exists())
     assert diffs, "tests/smoke_manifest.json holds no CPU kind"
     if must is not None:
+        moved = sm.drift(smoke.lock(), must)
         assert diffs[must] == [], (
             f"on {kind} these stages' smoke outputs differ from tests/smoke_manifest.json: "
-            f"{diffs[must]}; if the change is meant to change them, refresh the manifest "
-            f"(python tests/smoke_manifest.py --write WORKSPACE)")
+            f"{diffs[must]}; "
+            + (f"the packages differ from those the manifest was made with ({'; '.join(moved)}): "
+               "install constraints.txt's pins (make clean-venv test), or, moving on purpose, "
+               "refresh constraints.txt and the manifest" if moved else
+               "if the change is meant to change them, refresh the manifest")
+            + " (python tests/smoke_manifest.py --write WORKSPACE)")
         return
     warnings.warn(f"a CPU kind tests/smoke_manifest.json does not hold yet: {kind}; against "
                   + "; ".join(f"{k}: {len(v)} stages differ ({', '.join(v) or 'none'})"
