@@ -35,10 +35,13 @@ from .workspace import Layout, RunLock, make_writable_and_remove
 def _env_diff(old: dict[str, Any] | None, new: dict[str, Any]) -> list[str]:
     if not old:
         return []
-    def said(v: Any) -> str:
-        return "not recorded" if v is None else repr(v)
+    def then(v: Any) -> str:     # an old lock's env has no package versions
+        return "not recorded" if v is None else f"recorded {v!r}"
 
-    return [f"{k}: recorded {said(old.get(k))}, now {said(new.get(k))}"
+    def now(v: Any) -> str:
+        return "not installed now" if v is None else f"now {v!r}"
+
+    return [f"{k}: {then(old.get(k))}, {now(new.get(k))}"
             for k in sorted(set(old) | set(new)) if old.get(k) != new.get(k)]
 
 

@@ -97,3 +97,15 @@ def test_a_manifest_mismatch_names_the_package_that_moved():
     same = {"stages": {"a": {"env": {**made, "cpu": "x"}}}}
     assert sm.drift(same, kind) == []
     assert sm.drift(lock, "a kind the manifest does not hold") == []
+
+
+def test_verify_says_which_package_versions_differ_from_the_lock():
+    """An old lock records no pyarrow; a lock of another venv another one: both are said."""
+    from pipeline.verify import _env_diff
+
+    assert _env_diff({"numpy": "2.4.6", "pyarrow": "26.0.1"},
+                     {"numpy": "2.4.6", "pyarrow": "27.0.0"}) == [
+        "pyarrow: recorded '26.0.1', now '27.0.0'"]
+    assert _env_diff({"numpy": "2.4.6"}, {"numpy": "2.4.6", "scipy": "1.17.1"}) == [
+        "scipy: not recorded, now '1.17.1'"]
+    assert _env_diff({"rosbags": "0.11.9"}, {}) == ["rosbags: recorded '0.11.9', not installed now"]
