@@ -13,12 +13,12 @@ SIMD_FLAGS = (
     "sse4_1", "sse4_2", "avx", "avx2", "fma", "f16c", "avx512f", "avx512bw", "avx512cd",
     "avx512dq", "avx512vl", "avx512_vnni", "avx512_bf16", "amx_tile", "sha_ni",
 )
-# The distributions whose version can change a stage's output bytes, beside torch and numpy:
+# The distributions whose version can change a stage's output bytes: the networks and arrays,
 # Parquet files (pyarrow 27 writes other bytes than 26 for the same table), MCAP recordings and
 # their compression, the simulators, the HMMs' and labels' numerics, figures, model files, bags.
 # constraints.txt pins all of them for `make`; the lock records what a stage actually ran with.
-OUTPUT_PACKAGES = ("scipy", "pyarrow", "pybullet", "mcap", "mcap-ros2-support", "zstandard",
-                   "matplotlib", "safetensors", "rosbags")
+OUTPUT_PACKAGES = ("torch", "numpy", "scipy", "pyarrow", "pybullet", "mcap", "mcap-ros2-support",
+                   "zstandard", "matplotlib", "safetensors", "rosbags")
 
 
 def read_lock(path: Path) -> dict[str, Any]:
@@ -153,8 +153,6 @@ def _environment(threads: int, isa: str) -> tuple[tuple[str, Any], ...]:
 
     return (
         ("python", platform.python_version()),
-        ("torch", _version("torch")),
-        ("numpy", _version("numpy")),
         *((dist, _version(dist)) for dist in OUTPUT_PACKAGES),
         ("platform", f"{platform.system()}-{platform.machine()}"),
         ("cpu", _cpu_model()),

@@ -44,7 +44,7 @@ def packages(lock: dict) -> dict[str, str]:
     for e in sorted(lock["stages"].items()):
         env = e[1].get("env")
         if env:
-            return {d: env[d] for d in ("torch", "numpy", *OUTPUT_PACKAGES) if env.get(d)}
+            return {d: env[d] for d in OUTPUT_PACKAGES if env.get(d)}
     return {}
 
 

@@ -29,8 +29,8 @@ def provenance(ctx, inputs: list[str]) -> dict:
     raw = {n: s["outputs_hash"] for n, s in stages.items() if ".record" in n}
     return {"profile": ctx.profile, "code_version": version, "lock_hash_inputs": digest,
             "raw_data_hashes": raw, "raw_log_dates": _log_dates(ctx),
-            "environment": {k: env.get(k) for k in ("python", "platform", "cpu", "torch", "numpy",
-                                                    *OUTPUT_PACKAGES) if k in env},
+            "environment": {k: env.get(k) for k in ("python", "platform", "cpu", *OUTPUT_PACKAGES)
+                            if k in env},
             "upstream": stages}
 
 

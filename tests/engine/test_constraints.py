@@ -15,7 +15,7 @@ from packaging.requirements import Requirement
 from packaging.utils import canonicalize_name
 from packaging.version import Version
 
-from pipeline.lockfile import OUTPUT_PACKAGES, environment
+from pipeline.lockfile import OUTPUT_PACKAGES
 
 
 def _pins() -> dict[str, Version]:
@@ -67,7 +67,7 @@ def test_the_packages_that_write_bytes_are_installed_at_their_pins():
     output's bytes; a stale venv is named here rather than as a manifest mismatch."""
     pins = _pins()
     stale = []
-    for dist in ("torch", "numpy", *OUTPUT_PACKAGES):
+    for dist in OUTPUT_PACKAGES:
         want = pins.get(canonicalize_name(dist))
         assert want is not None, f"constraints.txt pins no {dist}"
         have = Version(metadata.version(dist))
@@ -76,12 +76,6 @@ def test_the_packages_that_write_bytes_are_installed_at_their_pins():
     if stale:
         pytest.fail("this venv is not constraints.txt's: " + "; ".join(stale)
                     + "; reinstall it: make clean-venv test")
-
-
-def test_the_lock_records_every_package_that_writes_bytes():
-    env = environment(1)
-    for dist in ("torch", "numpy", *OUTPUT_PACKAGES):
-        assert env[dist] == metadata.version(dist)
 
 
 def test_a_manifest_mismatch_names_the_package_that_moved():

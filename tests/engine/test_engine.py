@@ -175,6 +175,12 @@ def test_lock_records_params_hashes_and_environment(ws):
     assert e["metrics"] == {"n": 3}
     assert e["wall_time_s"] >= 0 and e["peak_memory_mb"] > 0
     assert {"python", "torch", "numpy", "threads", "cpu_flags"} <= set(e["env"])
+    from importlib import metadata
+
+    from pipeline.lockfile import OUTPUT_PACKAGES
+
+    for dist in OUTPUT_PACKAGES:        # what a stage ran with, as the runner wrote it
+        assert e["env"][dist] == metadata.version(dist)
     import hashlib
 
     assert e["outputs"]["x.txt"]["hash"] == hashlib.sha256(b"3").hexdigest()
