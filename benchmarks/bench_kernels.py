@@ -22,6 +22,7 @@ from __future__ import annotations
 import statistics
 import sys
 import time
+import types
 
 from common import REPO, write_result
 
@@ -31,6 +32,24 @@ BATCH, STEPS, ROUNDS = 256, 10, 20   # short rounds, interleaved: a neighbour's 
 #                                     every variant of its round alike
 PREDICT_ROUNDS = 5                   # each round 12,800 images at each batch size
 FOLD_STEPS = 15 * 199
+
+
+def _on_layers(layers: tuple[int, ...]):
+    """TactileCNN._conv with the matrix-product gradients on conv ``layers`` (1-3) instead of
+    conv3 alone (conv3 with its input gradient by product, the others with oneDNN's)."""
+    def _conv(self, conv, x, gemm_input):
+        from stages.tactile.cnn import _GemmGradConv
+
+        if any(conv is getattr(self, f"conv{i}") for i in layers) and torch_grad(conv):
+            return _GemmGradConv.apply(x, conv.weight, conv.bias, conv, conv is self.conv3)
+        return conv(x)
+    return _conv
+
+
+def torch_grad(conv) -> bool:
+    import torch
+
+    return torch.is_grad_enabled() and conv.weight.requires_grad
 
 
 def paired(a: list[float], b: list[float]) -> float:
@@ -58,12 +77,15 @@ def main() -> None:
     x = torch.randn(BATCH * STEPS, 1, 20, 20) * 300
     y = torch.nn.functional.normalize(torch.randn(BATCH * STEPS, 2), dim=1)
 
-    def stepper(model, layout=torch.contiguous_format):
+    def stepper(model, layout=torch.contiguous_format, fill=True):
         opt = torch.optim.Adam(model.parameters(), lr=1e-4, weight_decay=1e-3)
         xs = [x[i:i + BATCH].contiguous(memory_format=layout) for i in range(0, len(x), BATCH)]
         ys = [y[i:i + BATCH] for i in range(0, len(y), BATCH)]
 
         def run() -> float:
+            # deterministic mode's NaN fill of every new tensor: on in the bare loop (torch's
+            # default), off where the stages run (pipeline.context.configure_torch)
+            torch.utils.deterministic.fill_uninitialized_memory = fill
             t = time.perf_counter()
             for xb, yb in zip(xs, ys, strict=True):
                 loss = mse_loss(model(xb), yb)
@@ -73,15 +95,24 @@ def main() -> None:
             return STEPS / (time.perf_counter() - t)
         return run
 
-    def net(conv_grad="onednn", layout=torch.contiguous_format):
+    def net(conv_grad="onednn", layout=torch.contiguous_format, layers=None):
         m = TactileCNN().to(memory_format=layout)
         m.conv_grad = conv_grad
+        if layers is not None:                  # the matrix-product gradients on these layers
+            m._conv = types.MethodType(_on_layers(layers), m)
         return m
 
     cl = torch.channels_last
     variants = {"bare": stepper(net()),
                 "channels_last": stepper(net(layout=cl), cl),
-                "channels_last+gemm_grad": stepper(net("gemm", cl), cl)}
+                "channels_last+no_nan_fill": stepper(net(layout=cl), cl, fill=False),
+                # what the stages run (params.toml): conv3's gradients by matrix products
+                "channels_last+gemm_grad+no_nan_fill": stepper(net("gemm", cl), cl, fill=False),
+                # the matrix products on other layers too: measured, not used
+                "channels_last+gemm_grad_conv2_conv3+no_nan_fill": stepper(
+                    net("gemm", cl, (2, 3)), cl, fill=False),
+                "channels_last+gemm_grad_all+no_nan_fill": stepper(
+                    net("gemm", cl, (1, 2, 3)), cl, fill=False)}
     compile_s, compile_error = None, None
     try:
         compiled = torch.compile(net())
@@ -103,8 +134,11 @@ def main() -> None:
            "steps_per_s_median": {k: round(v, 1) for k, v in med.items()},
            # each ratio the median over the rounds of the ratio within a round (paired)
            "ratio_to_bare": {k: round(paired(v, rates["bare"]), 3) for k, v in rates.items()},
-           "gemm_grad_ratio_to_channels_last": round(paired(rates["channels_last+gemm_grad"],
-                                                            rates["channels_last"]), 3),
+           "gemm_grad_ratio_to_channels_last_no_nan_fill": round(paired(
+               rates["channels_last+gemm_grad+no_nan_fill"],
+               rates["channels_last+no_nan_fill"]), 3),
+           "stages_ratio_to_channels_last": round(paired(
+               rates["channels_last+gemm_grad+no_nan_fill"], rates["channels_last"]), 3),
            "torch_compile_s": None if compile_s is None else round(compile_s, 1),
            "torch_compile_error": compile_error, "torch": torch.__version__}
     if compile_s is not None:

@@ -88,6 +88,11 @@ def configure_torch(threads: int, seed: int) -> Any:
                        f"before the stage's process pinned its kernels (process.pin_isa)")
     torch.set_num_threads(threads)
     torch.use_deterministic_algorithms(True)
+    # deterministic mode also fills every new tensor with NaN by default, a guard against a
+    # kernel that reads memory it never wrote: a memset of every activation and gradient
+    # buffer (3-5 % of the direction CNN's training step, benchmarks/bench_kernels.py) that
+    # changes no byte of ours (the smoke manifest checks every stage's outputs)
+    torch.utils.deterministic.fill_uninitialized_memory = False
     torch.manual_seed(seed)
     return torch
 

@@ -27,12 +27,13 @@ class TrainConfig:
     # the networks' activations in memory: "channels_last" (NHWC: 1.16x the training step of
     # "contiguous" NCHW on an AMD EPYC, benchmarks/bench_kernels.py) or "contiguous"
     memory_format: str = "channels_last"
-    # how training computes the convolutions' gradients: "onednn" (autograd's own convolution
-    # backward) or "gemm" (the weight gradients, and conv3's input gradient, as one matrix
-    # product over the layer's patches: 1.14-1.17x the fp32 step, AMD EPYC, isa = "native",
-    # but 0.66x under the portable pin, whose MKL_CBWR = COMPATIBLE runs MKL's GEMM 4x slower;
-    # benchmarks/bench_kernels.py --isa). The forward pass, and every prediction, is the same.
-    conv_grad: str = "onednn"
+    # how training computes the convolutions' gradients: "gemm" (conv3's weight and input
+    # gradients as oneDNN matrix products over its patches, conv1's and conv2's by oneDNN's
+    # convolution backward: 1.14x the fp32 step under the portable pin, AMD EPYC,
+    # benchmarks/bench_kernels.py) or "onednn" (autograd's own convolution backward for all
+    # three: the published run before 2026-12-24). The forward pass, and every prediction, is
+    # the same in both.
+    conv_grad: str = "gemm"
 
 
 MEMORY_FORMATS = ("channels_last", "contiguous")
@@ -135,17 +136,32 @@ def patches(x: torch.Tensor, conv: nn.Conv2d, out_hw: tuple[int, int]) -> torch.
                          ).reshape(n * oh * ow, k * k * c)
 
 
-class _GemmGradConv(torch.autograd.Function):
-    """``conv``'s forward as it is (oneDNN); its backward as matrix products: the weight
-    gradient is grad_out^T @ patches, the bias gradient grad_out's sum, and the input gradient
-    either oneDNN's (``gemm_input=False``) or grad_out @ W scattered back over the patches.
+def _mm(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """``a @ b``; in float32 on the CPU by oneDNN's matrix product (its inner-product
+    primitive, which takes the transposed views as they are), not MKL's. Under ``isa =
+    "portable"`` MKL runs its compatible branch (MKL_CBWR), 2-4x slower at these shapes, while
+    oneDNN's JIT kernels are pinned to AVX2 as its convolutions are (pipeline/process.py): as
+    fast as MKL's own dispatch (conv3's weight product 16.6 ms against 42.5, AMD EPYC, one
+    thread) under the same pin as every other kernel of the step. Elsewhere the plain product."""
+    if (a.device.type == "cpu" and a.dtype == torch.float32 and b.dtype == torch.float32
+            and torch.backends.mkldnn.is_available()):
+        return torch.ops.mkldnn._linear_pointwise(a, b.t(), None, "none", [], "")
+    return a @ b
 
-    Why: at this network's shapes (batch 256, 10 x 10 and 5 x 5 inputs, 4 x 4 kernels) oneDNN's
-    weight gradient runs at a fraction of the matrix product's speed on one core (conv3: 36 ms
-    against 15 ms on an AMD EPYC, with MKL's own dispatch: under isa = "portable" MKL runs its
-    compatible branch and the product is ~4x slower, so this is for isa = "native"). The two
-    agree up to rounding (tests/tactile/test_cnn.py, against autograd's convolution in
-    float64)."""
+
+class _GemmGradConv(torch.autograd.Function):
+    """``conv``'s forward as it is (oneDNN); its backward as matrix products (``_mm``): the
+    weight gradient is grad_out^T @ patches, the bias gradient grad_out's sum, and the input
+    gradient either oneDNN's (``gemm_input=False``) or grad_out @ W scattered back over the
+    patches.
+
+    Why: at conv3's shapes (batch 256 of 5 x 5 inputs to 2 x 2 outputs, 128 -> 256 channels,
+    4 x 4 kernels) oneDNN's convolution backward runs at about half its forward's speed on one
+    core (weight gradient ~33 ms, input gradient ~26 ms on an AMD EPYC), the matrix products
+    at ~19 and ~16 ms. At conv2's and conv1's shapes the patch matrix (26 MB for conv2 at
+    batch 256) costs more to gather than the product saves, so the network uses this for conv3
+    only (TactileCNN._conv; measured per layer in benchmarks/bench_kernels.py). The two agree
+    up to rounding (tests/tactile/test_cnn.py, against autograd's convolution in float64)."""
 
     @staticmethod
     def forward(ctx, x, weight, bias, conv, gemm_input):
@@ -160,12 +176,12 @@ class _GemmGradConv(torch.autograd.Function):
         n, c_out, oh, ow = grad_out.shape
         c_in, k, s, p = x.shape[1], conv.kernel_size[0], conv.stride[0], conv.padding[0]
         g = grad_out.permute(0, 2, 3, 1).reshape(n * oh * ow, c_out)
-        grad_w = (g.t() @ patches(x, conv, (oh, ow))).view(c_out, k, k, c_in).permute(0, 3, 1, 2)
+        grad_w = _mm(g.t(), patches(x, conv, (oh, ow))).view(c_out, k, k, c_in).permute(0, 3, 1, 2)
         grad_x = None
         if ctx.needs_input_grad[0]:
             if ctx.gemm_input:
-                cols = (g @ weight.permute(0, 2, 3, 1).reshape(c_out, k * k * c_in)
-                        ).view(n, oh, ow, k, k, c_in)
+                cols = _mm(g, weight.permute(0, 2, 3, 1).reshape(c_out, k * k * c_in)
+                           ).view(n, oh, ow, k, k, c_in)
                 h, w = x.shape[2:]
                 xp = grad_out.new_zeros(n, h + 2 * p, w + 2 * p, c_in)
                 for i in range(k):
@@ -204,10 +220,11 @@ class TactileCNN(nn.Module):
         self.bn3 = nn.BatchNorm2d(256)
         self.fc = nn.Linear(256 * 2 * 2, 2)
         self.register_buffer("scale", torch.ones(()))
-        self.conv_grad = "onednn"      # how training computes the gradients (TrainConfig)
+        self.conv_grad = "onednn"      # how training computes the gradients (TrainConfig sets it)
 
     def _conv(self, conv: nn.Conv2d, x: torch.Tensor, gemm_input: bool) -> torch.Tensor:
-        if (self.conv_grad == "gemm" and torch.is_grad_enabled() and conv.weight.requires_grad
+        if (self.conv_grad == "gemm" and conv is self.conv3 and torch.is_grad_enabled()
+                and conv.weight.requires_grad
                 and x.device.type == "cpu" and x.dtype == torch.float32
                 and not torch.is_autocast_enabled("cpu")):
             return _GemmGradConv.apply(x, conv.weight, conv.bias, conv, gemm_input)
@@ -215,8 +232,7 @@ class TactileCNN(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         x = x / self.scale
-        # the input gradient by matrix product only where it gains (conv3: 5 x 5 -> 2 x 2);
-        # conv1 needs none (the images are no parameters)
+        # conv3's gradients by matrix products under "gemm" (_GemmGradConv: where they gain)
         x = F.leaky_relu(self._conv(self.conv1, x, False))
         x = F.leaky_relu(self.bn2(self._conv(self.conv2, x, False)))
         x = F.leaky_relu(self.bn3(self._conv(self.conv3, x, True)))

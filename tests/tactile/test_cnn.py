@@ -176,9 +176,10 @@ def _mve_reference(mean_net, var_net, x, y, cfg, variance_epochs, joint_epochs, 
                    joint_lr_factor, joint_beta):
     """MVE phases 2 and 3 the plain way: the frozen mean network rerun on every batch (the
     reference for the cached-outputs version)."""
-    from stages.tactile.cnn import in_memory_format, iterate_batches, mve_loss
+    from stages.tactile.cnn import iterate_batches, mve_loss, prepare
 
-    x = x.contiguous(memory_format=in_memory_format(cfg, mean_net, var_net))  # as train_mve
+    x = x.contiguous(memory_format=prepare(cfg, mean_net, var_net))  # as train_mve: the
+    #                                           config's memory format and gradient path
     with torch.no_grad():
         resid = ((predict(mean_net, x) - y) ** 2).mean(dim=0)
         var_net.fc.weight.mul_(0.01)
@@ -350,3 +351,18 @@ def test_the_gradient_path_is_training_only_and_onednn_is_autograds_own():
     with pytest.raises(ValueError, match="conv_grad = 'mkl': expected one of"):
         train_direction(TactileCNN(), x, y, x[:50], y[:50], TrainConfig(conv_grad="mkl"),
                         setup(1))
+
+
+def test_the_gradient_products_by_onednn_equal_float64():
+    """``_mm`` (oneDNN's product in float32, on transposed views as the backward passes them)
+    against the float64 product, at conv3's weight-gradient shape and a small odd one."""
+    from stages.tactile.cnn import _mm
+
+    g = torch.Generator().manual_seed(2)
+    for rows, m, n in ((1024, 256, 2048), (37, 5, 11)):
+        a, b = torch.randn(rows, m, generator=g), torch.randn(rows, n, generator=g)
+        want = a.double().t() @ b.double()
+        got = _mm(a.t(), b)
+        assert got.dtype == torch.float32 and got.shape == (m, n)
+        assert torch.allclose(got.double(), want, rtol=0, atol=1e-4 * want.abs().max())
+        assert torch.equal(_mm(a.t().double(), b.double()), want)   # float64: the plain product
