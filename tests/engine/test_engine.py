@@ -8,7 +8,7 @@ import signal
 import time
 
 import pytest
-from conftest import RECORDING, TOY, Workspace
+from conftest import RECORDING, REPO, TOY, Workspace
 
 from pipeline.runner import Engine
 from pipeline.workspace import Layout
@@ -575,3 +575,25 @@ def test_a_param_declared_for_one_variant_reruns_only_that_one(tmp_path):
     ws.params("[shared]\nn = 1\n[only]\nx = 2\n")
     ws.mfm("run")
     assert ws.counts("var@p", "var@q") == {"var@p": 1, "var@q": 2}
+
+
+def test_configure_torch_is_deterministic_without_the_nan_fill():
+    """A stage's torch (ctx.torch, and a worker's configure_torch): deterministic algorithms
+    on, their NaN fill of new tensors off (a memset of every buffer that no byte of ours
+    depends on: docs/cnn.md), the thread count and the seed set. In a process of its own, so
+    the suite's torch keeps its settings."""
+    import subprocess
+    import sys
+
+    code = ("import sys; sys.path.insert(0, sys.argv[1])\n"
+            "from pipeline.process import pin_isa; pin_isa('portable')\n"
+            "from pipeline.context import configure_torch\n"
+            "t = configure_torch(1, 5)\n"
+            "import torch.utils.deterministic as d\n"
+            "a = t.rand(3)\n"
+            "t.manual_seed(5)\n"
+            "print(t.are_deterministic_algorithms_enabled(), d.fill_uninitialized_memory, "
+            "t.get_num_threads(), bool(t.equal(a, t.rand(3))))\n")
+    out = subprocess.run([sys.executable, "-c", code, str(REPO)], capture_output=True,
+                         text=True, check=True).stdout.split()
+    assert out == ["True", "False", "1", "True"]
