@@ -1,7 +1,8 @@
 """Training kernels on the paper fold's shape (issue 34, item 3): what the CPU path gains from
-channels_last, from the convolutions' gradients as matrix products (tactile.cnn.conv_grad =
-"gemm", on channels_last), from torch.compile (inductor's CPU code), and from a larger
-test-time batch.
+channels_last, from turning off deterministic mode's NaN fill of new tensors, from the
+convolutions' gradients as oneDNN matrix products (tactile.cnn.conv_grad = "gemm": conv3's, as
+the stages run, and on conv2 and conv3 or on all three layers, measured and not used), from
+torch.compile (inductor's CPU code), and from a larger test-time batch.
 
 Every figure is a ratio against the bare loop timed in the same run, interleaved (rounds of
 each variant in turn), at the stage's settings: one thread, deterministic algorithms, batch 256,
@@ -13,8 +14,9 @@ Results in benchmarks/results/kernels.json, the CPU model beside every absolute 
 
 The kernels run under the instruction-set pin the stages run under (`--isa portable`, the
 params' default: ATen and oneDNN at AVX2, MKL_CBWR = COMPATIBLE; pipeline/process.py), or
-with each library's own dispatch (`--isa native`, results/kernels-native.json): the GEMM
-gradients are MKL products, and MKL's compatible branch is what decides whether they gain.
+with each library's own dispatch (`--isa native`, results/kernels-native.json). The gradient
+products are oneDNN's (stages/tactile/cnn.py, `_mm`), held at AVX2 by the same pin as its
+convolutions; MKL's products, under the pin's compatible branch, were 0.66x (docs/cnn.md).
 """
 
 from __future__ import annotations
@@ -38,18 +40,15 @@ def _on_layers(layers: tuple[int, ...]):
     """TactileCNN._conv with the matrix-product gradients on conv ``layers`` (1-3) instead of
     conv3 alone (conv3 with its input gradient by product, the others with oneDNN's)."""
     def _conv(self, conv, x, gemm_input):
+        import torch
+
         from stages.tactile.cnn import _GemmGradConv
 
-        if any(conv is getattr(self, f"conv{i}") for i in layers) and torch_grad(conv):
+        if (any(conv is getattr(self, f"conv{i}") for i in layers) and torch.is_grad_enabled()
+                and conv.weight.requires_grad):
             return _GemmGradConv.apply(x, conv.weight, conv.bias, conv, conv is self.conv3)
         return conv(x)
     return _conv
-
-
-def torch_grad(conv) -> bool:
-    import torch
-
-    return torch.is_grad_enabled() and conv.weight.requires_grad
 
 
 def paired(a: list[float], b: list[float]) -> float:

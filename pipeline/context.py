@@ -90,8 +90,9 @@ def configure_torch(threads: int, seed: int) -> Any:
     torch.use_deterministic_algorithms(True)
     # deterministic mode also fills every new tensor with NaN by default, a guard against a
     # kernel that reads memory it never wrote: a memset of every activation and gradient
-    # buffer (3-5 % of the direction CNN's training step, benchmarks/bench_kernels.py) that
-    # changes no byte of ours (the smoke manifest checks every stage's outputs)
+    # buffer (3.6 % of the direction CNN's training step's CPU time in torch.profiler; too
+    # small for benchmarks/bench_kernels.py to separate from its noise) that changes no byte
+    # of ours (the smoke manifest checks every stage's outputs)
     torch.utils.deterministic.fill_uninitialized_memory = False
     torch.manual_seed(seed)
     return torch
