@@ -6,6 +6,12 @@ BIN    := $(VENV)/bin
 # torch first, pinned: 2.13.0 is the CPU build that lies on this machine's disk; any other
 # spec would pull a multi-GB CUDA build from the registry.
 TORCH  := torch==2.13.0
+# an index beside the configured one for torch: PyPI's Linux wheel of 2.13.0 is the CUDA build
+# (several GB with its nvidia packages), so a machine without the CPU build on disk (a GitHub
+# runner) says `make setup TORCH_INDEX=https://download.pytorch.org/whl/cpu`; pip then takes
+# 2.13.0+cpu (a local version sorts above the plain one, and both meet the pin), and torch's own
+# dependencies still come from the configured index at the pinned versions
+TORCH_INDEX ?=
 # every package at the version the manifest and the run-cache were made with (constraints.txt)
 PIN    := -c constraints.txt
 RUNTIME_STAMP := $(VENV)/.mfm-runtime
@@ -19,7 +25,7 @@ $(BIN)/python:
 	$(BIN)/python -m pip install --quiet --upgrade pip
 
 $(RUNTIME_STAMP): pyproject.toml constraints.txt | $(BIN)/python
-	$(BIN)/pip install --quiet $(PIN) $(TORCH)
+	$(BIN)/pip install --quiet $(PIN) $(if $(TORCH_INDEX),--extra-index-url $(TORCH_INDEX)) $(TORCH)
 	$(BIN)/pip install --quiet $(PIN) -e . --config-settings editable_mode=compat
 	touch $@
 

@@ -40,8 +40,8 @@ jobs:
         with:
           python-version: "3.11"
 
-      - name: Set up (the README's Makefile; torch's CPU build first)
-        run: make setup
+      - name: Set up (the README's Makefile; torch's CPU build first, from PyTorch's CPU index)
+        run: make setup TORCH_INDEX=https://download.pytorch.org/whl/cpu
 
       - name: The run-cache of earlier runs
         uses: actions/cache/restore@v5

@@ -6,6 +6,7 @@ them a fresh machine took pyarrow 27.0.0 the day it was released, its Parquet by
 from __future__ import annotations
 
 import re
+import subprocess
 import tomllib
 from importlib import metadata
 
@@ -60,6 +61,25 @@ def test_the_makefile_installs_every_package_under_the_pins():
     for stamp in ("$(RUNTIME_STAMP):", "$(DEV_STAMP):"):     # a changed pin reinstalls
         rule = next(ln for ln in text.splitlines() if ln.startswith(stamp))
         assert "constraints.txt" in rule, rule
+
+
+def _dry_setup(*args: str) -> list[str]:
+    r = subprocess.run(["make", "-n", "-B", "-C", str(REPO), ".venv/.mfm-runtime", *args],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    return [ln for ln in r.stdout.splitlines() if "pip install" in ln and "--upgrade pip" not in ln]
+
+
+def test_torch_index_reaches_only_the_torch_install():
+    """`make setup TORCH_INDEX=...` (the GitHub workflow: PyPI's Linux torch is the CUDA build)
+    adds that index to torch's install alone; without it no index is named."""
+    index = "https://download.pytorch.org/whl/cpu"
+    torch_line, project_line = _dry_setup(f"TORCH_INDEX={index}")
+    assert f"--extra-index-url {index}" in torch_line and "torch==" in torch_line, torch_line
+    assert "index-url" not in project_line, project_line
+    assert all("index-url" not in ln for ln in _dry_setup())
+    workflow = (REPO / ".github" / "workflows" / "reproduce.yml").read_text()
+    assert f"make setup TORCH_INDEX={index}" in workflow
 
 
 def test_the_packages_that_write_bytes_are_installed_at_their_pins():
