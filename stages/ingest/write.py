@@ -243,19 +243,18 @@ def _biotac_msgs(topic: str, frame: str, s: Stream, block: int = 4096
             return _int_counts(None if v is None else v[a:b], b - a, width)
 
         el, pdc, tdc, tac = part(s.electrodes, 19), part(s.pdc), part(s.tdc), part(s.tac)
-        pac = part(s.pac, 22)
-        for i in range(b - a):
-            t = int(s.time_ns[a + i])
-            yield (t, topic, cdr.biotac(t, frame, int(pdc[i]), int(tdc[i]), int(tac[i]),
-                                        pac[i].tolist(), el[i].tolist()))
+        stamps = s.time_ns[a:b]
+        msgs = cdr.biotac_many(stamps, frame, pdc, tdc, tac, part(s.pac, 22), el)
+        yield from zip(stamps.tolist(), [topic] * len(msgs), msgs, strict=True)
 
 
 def _wrench_msgs(topic: str, frame: str, t: np.ndarray, w: np.ndarray
                  ) -> Iterator[tuple[int, str, bytes]]:
     from stages.logs import cdr
 
-    return ((int(t[i]), topic, cdr.wrench_stamped(int(t[i]), frame, w[i].tolist()))
-            for i in range(len(t)))
+    stamps = np.asarray(t, np.int64)
+    return zip(stamps.tolist(), [topic] * len(t), cdr.wrench_stamped_many(stamps, frame, w),
+               strict=True)
 
 
 def absent_fields(rec: Recording) -> str:
@@ -282,6 +281,7 @@ def _write(path: Path, topics: dict[str, str], metadata: dict[str, dict],
     """The log from ``streams``, each in time order (a topic's messages, made as they are
     written: memory is the arrays they come from), merged by (time, topic order)."""
     import heapq
+    import itertools
 
     from stages.logs.mcap_io import RawLogWriter
 
@@ -290,8 +290,9 @@ def _write(path: Path, topics: dict[str, str], metadata: dict[str, dict],
         w = RawLogWriter(f, topics)
         for name, rec in metadata.items():
             w.metadata(name, rec)
-        for t, topic, data in heapq.merge(*streams, key=lambda x: (x[0], order[x[1]])):
-            w.write(topic, t, data)
+        merged = heapq.merge(*streams, key=lambda x: (x[0], order[x[1]]))
+        while batch := [(topic, t, data) for t, topic, data in itertools.islice(merged, 4096)]:
+            w.write_many(batch)
         w.finish()
 
 

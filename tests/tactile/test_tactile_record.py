@@ -56,6 +56,102 @@ def test_cdr_encoders_match_mcap_ros2_byte_for_byte():
                                ev["distance"], ev["grip_level"], ev["grip_force"]) == ref
 
 
+@pytest.mark.parametrize("n", [0, 1, 7])
+@pytest.mark.parametrize("frame", ["left", "right", "ft_sensor", "", "wam_base_x"])
+def test_columnar_encoders_match_mcap_ros2_and_the_one_message_encoders(n, frame):
+    """cdr.*_many lay out n messages at once: each must be what mcap-ros2-support encodes."""
+    import numpy as np
+
+    rng = np.random.default_rng(n + len(frame))
+    stamps = rng.integers(0, 2**31 * 10**9, n)
+    pdc, tdc, tac = (rng.integers(-2**15, 2**15, n, dtype=np.int16) for _ in range(3))
+    pac, el = rng.integers(0, 4096, (n, 22)), rng.integers(0, 4096, (n, 19)).astype(np.int16)
+    w = rng.normal(0.0, 10.0, (n, 6))
+    names = [f"joint_{i}" * (i % 3 + 1) for i in range(9)]
+    q, qd, tau = (rng.normal(0.0, 2.0, (n, 9)) for _ in range(3))
+    bt = cdr.biotac_many(stamps, frame, pdc, tdc, tac, pac, el)
+    ws = cdr.wrench_stamped_many(stamps, frame, w)
+    js = cdr.joint_state_many(stamps, frame, names, q, qd, tau)
+    empty = cdr.joint_state_many(stamps, frame, [], np.zeros((n, 0)), np.zeros((n, 0)),
+                                 np.zeros((n, 0)))
+    assert len(bt) == len(ws) == len(js) == len(empty) == n
+    enc = {t: _reference_encoder(t) for t in ("mfm_msgs/msg/BioTac", "sensor_msgs/msg/JointState",
+                                              "geometry_msgs/msg/WrenchStamped")}
+    for k in range(n):
+        sec, nsec = divmod(int(stamps[k]), 10**9)
+        header = {"stamp": {"sec": sec, "nanosec": nsec}, "frame_id": frame}
+        assert bt[k] == enc["mfm_msgs/msg/BioTac"]({
+            "header": header, "pdc": int(pdc[k]), "tdc": int(tdc[k]), "tac": int(tac[k]),
+            "pac": pac[k].tolist(), "electrodes": el[k].tolist()})
+        assert bt[k] == cdr.biotac(int(stamps[k]), frame, int(pdc[k]), int(tdc[k]),
+                                   int(tac[k]), pac[k].tolist(), el[k].tolist())
+        assert ws[k] == enc["geometry_msgs/msg/WrenchStamped"]({
+            "header": header, "wrench": {"force": dict(zip("xyz", w[k, :3], strict=True)),
+                                         "torque": dict(zip("xyz", w[k, 3:], strict=True))}})
+        assert js[k] == enc["sensor_msgs/msg/JointState"]({
+            "header": header, "name": names, "position": q[k].tolist(),
+            "velocity": qd[k].tolist(), "effort": tau[k].tolist()})
+        assert empty[k] == cdr.joint_state(int(stamps[k]), frame, [], [], [], [])
+
+
+def test_columnar_encoders_refuse_what_struct_would():
+    """A value outside its CDR type, a float where an integer belongs, a short row: named."""
+    import numpy as np
+
+    ok = np.zeros((2, 22), np.int64), np.zeros((2, 19), np.int64)
+    with pytest.raises(ValueError, match=r"pdc: values 0\.\.40000 outside int16"):
+        cdr.biotac_many([0, 1], "left", [0, 40000], [0, 0], [0, 0], *ok)
+    with pytest.raises(ValueError, match="tdc: float64 values, expected integers"):
+        cdr.biotac_many([0, 1], "left", [0, 0], [0.5, 0.0], [0, 0], *ok)
+    with pytest.raises(ValueError, match=r"electrodes: \(2, 18\) values, expected 2 x 19"):
+        cdr.biotac_many([0, 1], "left", [0, 0], [0, 0], [0, 0], ok[0], np.zeros((2, 18), int))
+    with pytest.raises(ValueError, match="header.stamp.sec: values .* outside int32"):
+        cdr.wrench_stamped_many([2**31 * 10**9], "ft", np.zeros((1, 6)))
+
+
+@pytest.mark.parametrize("chunk_size", [300, 4096, 1024 * 1024])
+def test_write_many_gives_the_bytes_of_mcaps_add_message(chunk_size, monkeypatch):
+    """RawLogWriter.write_many against mcap's own Writer.add_message (through ``write``), byte
+    for byte: chunks that close inside a batch, a channel first seen mid-chunk, channels first
+    seen out of their id order, batches of one, ``write`` between batches, out-of-order times,
+    metadata before the messages."""
+    import mcap.writer
+
+    topics = {"/a": "geometry_msgs/msg/WrenchStamped", "/b": "mfm_msgs/msg/TrialEvent",
+              "/c": "geometry_msgs/msg/WrenchStamped"}
+    rnd = random.Random(chunk_size)
+    batches = []
+    for k in range(12):
+        size = rnd.choice([1, 5, 40, 300])
+        pool = ["/c", "/b"] if k < 2 else list(topics)    # first seen: not in id order
+        batches.append([(rnd.choice(pool), rnd.randrange(10**9, 10**12),
+                         bytes(rnd.randrange(256) for _ in range(rnd.randrange(0, 120))))
+                        for _ in range(size)])
+    batches[0][:2] = [("/c", 7, b"c"), ("/b", 8, b"b")]
+    real = mcap.writer.Writer
+    monkeypatch.setattr(mcap.writer, "Writer",
+                        lambda *a, **kw: real(*a, chunk_size=chunk_size, **kw))
+
+    def written(bulk: bool) -> bytes:
+        buf = io.BytesIO()
+        w = RawLogWriter(buf, topics)
+        assert w._bulk                          # the installed mcap has the state it reads
+        w.metadata("session", {"n": 1})
+        for k, batch in enumerate(batches):
+            if k % 4 == 3:
+                w.write("/b", 5, b"between")
+            if bulk:
+                w.write_many(batch)
+            else:
+                for topic, stamp, data in batch:
+                    w.write(topic, stamp, data)
+        w.finish()
+        return buf.getvalue()
+
+    one, many = written(False), written(True)
+    assert len(one) > 2000 and one == many
+
+
 def test_writer_output_reads_back_with_crc_validation():
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory

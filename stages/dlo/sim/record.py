@@ -306,7 +306,6 @@ def write_run(path, meta: dict, robot: dict, res: dict) -> None:
     with open(path, "wb") as f:
         w = RawLogWriter(f, TOPICS)
         w.metadata("run", record)
-        for topic, stamp, data in res["messages"]:
-            w.write(topic, stamp, data)
+        w.write_many(res["messages"])
         w.finish()
 

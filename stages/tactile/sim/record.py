@@ -53,42 +53,50 @@ def _testbed(cfg_fields: dict):
 
 def record_trial(job: dict) -> dict:
     """Simulate one trial and encode its messages (runs in a worker process)."""
-    from stages.logs import cdr
-    from stages.robot.wam import JOINT_NAMES
-
     tb = _testbed(job["cfg"])
     spec = job["spec"]
     t_start = time.perf_counter()
     log = tb.run_trial(spec, job["sensors"], job["ft_bias"], job.get("sensor_params"))
     wall = time.perf_counter() - t_start
-    t0 = job["t0_ns"]
-
-    def ns(t: float) -> int:
-        return t0 + int(round(t * 1e9))
-
-    msgs: list[tuple[int, int, str, bytes]] = []  # (time, topic order, topic, data)
-    for k, t in enumerate(log.biotac_t):
-        stamp = ns(t)
-        for i, frame in enumerate(SENSOR_FRAMES):
-            msgs.append((stamp, i, f"/biotac/{frame}", cdr.biotac(
-                stamp, frame, int(log.pdc[i, k]), int(log.tdc[i, k]), int(log.tac[i, k]),
-                log.pac[i, k].tolist(), log.electrodes[i, k].tolist())))
-    for t, w in zip(log.wrench_t, log.wrench, strict=True):
-        stamp = ns(t)
-        msgs.append((stamp, 2, "/object/wrench", cdr.wrench_stamped(stamp, FT_FRAME, w.tolist())))
-    names = [*JOINT_NAMES, "finger_left_slide", "finger_right_slide"]
-    for t, q, qd, tau in zip(log.joint_t, log.joint_q, log.joint_qd, log.joint_tau, strict=True):
-        stamp = ns(t)
-        msgs.append((stamp, 3, "/wam/joint_states", cdr.joint_state(
-            stamp, "wam_base", names, q.tolist(), qd.tolist(), tau.tolist())))
-    for name, t in log.events:
-        stamp = ns(t)
-        msgs.append((stamp, 4, "/trial/events", cdr.trial_event(
-            stamp, FT_FRAME, name, spec.trial_id, spec.session, spec.replicate, spec.angle,
-            spec.speed, spec.distance, spec.grip_level, spec.grip_force)))
-    msgs.sort(key=lambda m: (m[0], m[1]))
-    return {"messages": [(m[2], m[0], m[3]) for m in msgs], "diagnostics": log.diagnostics,
+    return {"messages": encode_trial(log, spec, job["t0_ns"]), "diagnostics": log.diagnostics,
             "duration": log.duration, "wall": wall, "trial_id": spec.trial_id}
+
+
+def encode_trial(log, spec, t0_ns: int) -> list[tuple[str, int, bytes]]:
+    """A trial's messages, (topic, log time, CDR bytes), in time order (ties: TOPICS' order).
+
+    Each topic's messages are encoded at once (cdr.*_many: 2.5 ms for a paper ch3 trial's
+    3,806 messages against 33.5 ms a message at a time, AMD EPYC,
+    benchmarks/bench_record_encode.py), then merged: the same bytes."""
+    from stages.logs import cdr
+    from stages.robot.wam import JOINT_NAMES
+
+    def ns(t) -> np.ndarray:    # t0 + int(round(t * 1e9)) of each time: both round half to even
+        return t0_ns + np.rint(np.asarray(t, float) * 1e9).astype(np.int64)
+
+    bt_ns = ns(log.biotac_t)
+    streams = [(f"/biotac/{frame}", bt_ns, cdr.biotac_many(
+        bt_ns, frame, log.pdc[i], log.tdc[i], log.tac[i], log.pac[i], log.electrodes[i]))
+        for i, frame in enumerate(SENSOR_FRAMES)]
+    w_ns = ns(log.wrench_t)
+    streams.append(("/object/wrench", w_ns, cdr.wrench_stamped_many(w_ns, FT_FRAME, log.wrench)))
+    names = [*JOINT_NAMES, "finger_left_slide", "finger_right_slide"]
+    j_ns = ns(log.joint_t)
+    streams.append(("/wam/joint_states", j_ns, cdr.joint_state_many(
+        j_ns, "wam_base", names, log.joint_q, log.joint_qd, log.joint_tau)))
+    e_ns = ns([t for _, t in log.events])
+    streams.append(("/trial/events", e_ns, [cdr.trial_event(
+        int(stamp), FT_FRAME, name, spec.trial_id, spec.session, spec.replicate, spec.angle,
+        spec.speed, spec.distance, spec.grip_level, spec.grip_force)
+        for (name, _), stamp in zip(log.events, e_ns, strict=True)]))
+    order = list(TOPICS)
+    topics = [topic for topic, st, _ in streams for _ in range(len(st))]
+    data = [d for *_, msgs in streams for d in msgs]
+    stamps = np.concatenate([st for _, st, _ in streams])
+    rank = np.concatenate([np.full(len(st), order.index(topic)) for topic, st, _ in streams])
+    sort = np.lexsort((rank, stamps)).tolist()     # stable: a topic's ties keep their order
+    stamps_list = stamps.tolist()
+    return [(topics[j], stamps_list[j], data[j]) for j in sort]
 
 
 def _session_start_ns(start_iso: str, session: int) -> int:
@@ -167,8 +175,7 @@ def record(ctx) -> None:
                 "wrench_rate_hz": rec["wrench_hz"], "joint_rate_hz": rec["joint_hz"],
             })
             for res in ctx.imap(record_trial, jobs, desc=f"tactile.record@{P} session {s + 1}"):
-                for topic, stamp, data in res["messages"]:
-                    w.write(topic, stamp, data)
+                w.write_many(res["messages"])
                 d = res["diagnostics"]
                 errors.append(d["angle_error"])
                 slips.append(d["slip_fraction"])
