@@ -8,9 +8,10 @@ BIN    := $(VENV)/bin
 TORCH  := torch==2.13.0
 # an index beside the configured one for torch: PyPI's Linux wheel of 2.13.0 is the CUDA build
 # (several GB with its nvidia packages), so a machine without the CPU build on disk (a GitHub
-# runner) says `make setup TORCH_INDEX=https://download.pytorch.org/whl/cpu`; pip then takes
-# 2.13.0+cpu (a local version sorts above the plain one, and both meet the pin), and torch's own
-# dependencies still come from the configured index at the pinned versions
+# runner) says `make setup TORCH_INDEX=https://download.pytorch.org/whl/cpu`; pip should then
+# take 2.13.0+cpu (PEP 440: a local version sorts above the plain one, and both meet the pin;
+# not tried from here, where that index cannot be reached), and torch's dependencies, from
+# whichever index pip picks, at their pinned versions
 TORCH_INDEX ?=
 # every package at the version the manifest and the run-cache were made with (constraints.txt)
 PIN    := -c constraints.txt

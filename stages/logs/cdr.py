@@ -80,8 +80,7 @@ class CdrColumns:
         """``values``: n values (width 1) or n rows of ``width``; integer fields must be integers
         inside the type's range (as ``struct`` requires of the one-message encoders)."""
         a = np.asarray(values)
-        if a.shape != ((self.n,) if width == 1 else (self.n, width)) and not (
-                width == 1 and a.shape == (self.n, 1)):
+        if a.shape != ((self.n,) if width == 1 else (self.n, width)):
             raise ValueError(f"CDR field {name}: {a.shape} values, expected {self.n} "
                              f"x {width}")
         dt = np.dtype(dtype)

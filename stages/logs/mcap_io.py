@@ -46,6 +46,7 @@ class RawLogWriter:
                 topic, MessageEncoding.CDR, schema_ids[msgtype])
         self._seq = dict.fromkeys(topics, 0)
         self._topic_ids = {t: k for k, t in enumerate(topics)}
+        self._channel_of = np.array([self.channels[t] for t in topics], np.int64)
         self._bulk = all(hasattr(self._w, f"_Writer__{a}") for a in (
             "chunk_builder", "chunk_size", "statistics", "finalize_chunk")) and all(
             hasattr(self._w._Writer__chunk_builder, a) for a in (   # noqa: SLF001
@@ -72,7 +73,6 @@ class RawLogWriter:
         topics, stamps, datas = zip(*messages, strict=True)
         n = len(datas)
         tid = np.fromiter((self._topic_ids[t] for t in topics), np.int64, n)
-        ch_of = np.array([self.channels[t] for t in self._topic_ids], np.int64)
         seq = np.empty(n, np.int64)
         for k, t in enumerate(self._topic_ids):      # each topic's sequence numbers run on
             at = np.flatnonzero(tid == k)
@@ -82,12 +82,13 @@ class RawLogWriter:
                                      ("log", "<u8"), ("pub", "<u8")]))
         sizes = np.fromiter(map(len, datas), np.int64, n)
         log_t = np.asarray(stamps, np.int64)
-        head["op"], head["len"], head["ch"] = 0x05, 22 + sizes, ch_of[tid]     # Opcode.MESSAGE
+        ch = self._channel_of[tid]
+        head["op"], head["len"], head["ch"] = 0x05, 22 + sizes, ch     # 0x05: Opcode.MESSAGE
         head["seq"], head["log"], head["pub"] = seq, log_t, log_t
         hb = head.tobytes()
         hs = head.itemsize
         rec = hs + sizes                                  # each record's bytes
-        channels = ch_of[tid].tolist()
+        channels = ch.tolist()
         times = log_t.tolist()
         for c in dict.fromkeys(channels):         # first seen first, as add_message counts
             stats.channel_message_counts[c] += channels.count(c)
