@@ -299,39 +299,55 @@ class Testbed:
         links = (self.plate, self.body)
         zeros9 = [0.0] * 9
         slip_steps = 0
+        # the calls of the step bound once, the client id passed by position where the call
+        # takes it so (keyword parsing is ~0.5 us a call at 10 calls a step), both fingertips'
+        # states and contacts read by one call each: the same values in the same order
+        cid = self.cid
+        get_joint_states, get_joint_state = p.getJointStates, p.getJointState
+        inverse_dynamics, set_motors = p.calculateInverseDynamics, p.setJointMotorControlArray
+        get_contacts, get_links = p.getContactPoints, p.getLinkStates
+        push, step = p.applyExternalForce, p.stepSimulation
+        torque, world = p.TORQUE_CONTROL, p.WORLD_FRAME
+        joint_gains = list(zip(kp, q0, dq_du, kd, strict=True))
+        ft_joint, grip_ramp = self.ft_joint, 0.6 * cfg.grasp_s
+        tip_of = {tip: i for i, tip in enumerate(tips)}
         for k in range(n_steps):
             t = k * dt
             s_d, v_d = (0.0, 0.0) if t <= t_pert0 else _trapezoid(
                 t - t_pert0, spec.distance, spec.speed, ramp)
-            states = p.getJointStates(arm, all_j, **pc)
+            states = get_joint_states(arm, all_j, cid)
             q = [st[0] for st in states]
             qd = [st[1] for st in states]
-            grav = p.calculateInverseDynamics(arm, q, qd, zeros9, **pc)
-            tau = [kp[i] * (q0[i] + dq_du[i] * s_d - q[i]) + kd[i] * (dq_du[i] * v_d - qd[i])
-                   + grav[i] for i in range(7)]
+            grav = inverse_dynamics(arm, q, qd, zeros9, physicsClientId=cid)
+            tau = [kp_i * (q0_i + dq_i * s_d - q_i) + kd_i * (dq_i * v_d - qd_i) + g_i
+                   for (kp_i, q0_i, dq_i, kd_i), q_i, qd_i, g_i in zip(joint_gains, q, qd, grav)]
             # grip: ramp the squeeze up, hold it, open on release
-            grip = spec.grip_force * min(1.0, t / (0.6 * cfg.grasp_s)) if t < t_release else -3.0
-            p.setJointMotorControlArray(arm, all_j, p.TORQUE_CONTROL,
-                                        forces=tau + [grip + grav[7], grip + grav[8]], **pc)
-            # skin: tangential forces from our stick/slip model, equal and opposite
+            grip = spec.grip_force * min(1.0, t / grip_ramp) if t < t_release else -3.0
+            set_motors(arm, all_j, torque, forces=tau + [grip + grav[7], grip + grav[8]],
+                       physicsClientId=cid)
+            # skin: tangential forces from our stick/slip model, equal and opposite; each
+            # fingertip's contacts in the order the solver lists them (one call for both)
+            per_tip: tuple[list, list] = ([], [])
+            for c in get_contacts(arm, obj, physicsClientId=cid):
+                per_tip[tip_of[c[3]]].append(c)
+            tip_states = get_links(arm, tips, physicsClientId=cid)
             normal = [0.0, 0.0]
             for i in (0, 1):
-                contacts = p.getContactPoints(arm, obj, linkIndexA=tips[i], **pc)
+                contacts = per_tip[i]
                 n_f = 0.0
                 for c in contacts:
                     n_f += c[9]
                 normal[i] = n_f
-                pos = p.getLinkState(arm, tips[i], **pc)[0]
+                pos = tip_states[i][0]
                 fx, fz = skins[i].step((pos[0], pos[2]), n_f, dt)
                 if n_f > 0.0 and contacts:
                     slip_steps += skins[i].slipping
-                    p.applyExternalForce(arm, tips[i], (fx, 0.0, fz), pos, p.WORLD_FRAME, **pc)
-                    p.applyExternalForce(obj, links[i], (-fx, 0.0, -fz), contacts[0][6],
-                                         p.WORLD_FRAME, **pc)
-            p.stepSimulation(**pc)
+                    push(arm, tips[i], (fx, 0.0, fz), pos, world, cid)
+                    push(obj, links[i], (-fx, 0.0, -fz), contacts[0][6], world, cid)
+            step(cid)
             k1 = k + 1
             if k1 % w_every == 0:
-                r = p.getJointState(obj, self.ft_joint, **pc)[2]
+                r = get_joint_state(obj, ft_joint, cid)[2]
                 # the reading is the body's force on the plate: the load the fingertip applies
                 # to the face is minus that. Sensor frame: x = world x, y = world z, z = -y.
                 w_t.append(k1 * dt)
