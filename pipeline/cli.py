@@ -195,7 +195,7 @@ def _plan(eng: Any, targets: list[str], jobs: list[int] | None, every: bool = Fa
     stage reran), timed by the lock."""
     import os
 
-    from .plan import Cost, cost_of, critical_path, simulate
+    from .plan import Cost, critical_path, simulate
     from .states import Result
 
     eng.echo = lambda msg: None
@@ -205,14 +205,23 @@ def _plan(eng: Any, targets: list[str], jobs: list[int] | None, every: bool = Fa
         verdict = {o.name: o.result for o in eng.run(targets, dry_run=True).outcomes}
     names = [n for n in eng.graph.select(targets) if n in verdict]
     reruns = [n for n in names if verdict[n] == Result.WOULD_RUN]
-    costs = {n: cost_of(eng.lock["stages"].get(n)) if n in reruns else Cost(0.0, 1, True)
-             for n in names}
+    costs = {n: eng.cost(n) if n in reruns else Cost(0.0, 1, True) for n in names}
     counts: dict[str, int] = {}
     for n in names:
         counts[str(verdict[n])] = counts.get(str(verdict[n]), 0) + 1
     what = "a rebuild from nothing of" if every else "the next"
+    filed = eng.timed_by_file(reruns)
+    if not filed:
+        timed = "timed by the lock's last recorded run of each stage"
+    else:
+        m = eng.times()[1]
+        on = ", ".join(f"{k} {m[k]}" for k in ("commit", "cpu", "cores") if m.get(k) is not None)
+        timed = (("timed by the lock's last recorded run of each stage and, for the "
+                  f"{len(filed)} it has not timed, " if len(filed) < len(reruns) else "timed by ")
+                 + f"{eng.params.config['times']} (the published rebuild's times"
+                 + (f": {on}" if on else "") + ")")
     out = [f"{what} `mfm run{' ' + ' '.join(targets) if targets else ''}` (profile "
-           f"{eng.params.profile}), timed by the lock's last recorded run of each stage:",
+           f"{eng.params.profile}), {timed}:",
            "  " + ", ".join(f"{v} {k.replace('_', ' ')}" for k, v in sorted(counts.items()))]
     if not reruns:
         return "\n".join([*out, "  nothing to run"])

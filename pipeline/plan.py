@@ -16,6 +16,14 @@ the stage runs on it. What it leaves out: the seconds the engine itself spends d
 hashing and storing (not timed: in the rebuild of 2026-12-24 the prediction was 0.5 % short of
 the measured run), and contention for memory bandwidth.
 
+A stage the lock has no time for (a fresh clone has no lock at all) takes its time from the
+times file ``[mfm] times`` names in params.toml, when that file was written for the same
+profile: the stage times of the last published rebuild (``mfm publish`` writes it from the
+lock of the workspace it publishes; ``times_doc``). So a rebuild from nothing is ordered by what
+the stages cost, not by how many stages a chain has, and `mfm dag --critical-path --all`
+predicts it before anything ran. The file's absolute times are those of the machine it names;
+the order they give holds on any.
+
 This module decides when things run, never what they compute.
 """
 
@@ -26,7 +34,12 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
+from .errors import MFMError
 from .registry import Stage
+
+TIMES_VERSION = 1
+#: the lock-entry fields a cost is made of (cost_of), the only ones a times file keeps
+TIME_FIELDS = ("wall_time_s", "work_s", "map_items")
 
 
 @dataclass(frozen=True)
@@ -47,6 +60,54 @@ def cost_of(entry: dict[str, Any] | None) -> Cost:
     items = max(1, int(entry.get("map_items") or 1))
     work = entry.get("work_s")
     return Cost(float(work) if work is not None else wall, items, True)
+
+
+def times_doc(lock: dict[str, Any], profile: str, note: dict[str, Any]) -> dict[str, Any]:
+    """A times file's content from a lock: each stage of ``profile`` it timed, with the cost
+    fields only (no wall clock, no paths), and ``note`` (what measured them: CPU, cores,
+    commit) as its provenance."""
+    stages = {}
+    for name, entry in sorted((lock.get("stages") or {}).items()):
+        if entry.get("profile") == profile and entry.get("wall_time_s") is not None:
+            stages[name] = {k: entry[k] for k in TIME_FIELDS if entry.get(k) is not None}
+    return {"version": TIMES_VERSION, "profile": profile, "measured": note, "stages": stages}
+
+
+def read_times(path, profile: str) -> tuple[dict[str, dict[str, Any]], dict[str, Any]]:
+    """(stage -> its cost fields, the file's "measured" note) from a times file written for
+    ``profile``; ({}, {}) when there is no such file or it is another profile's. A file that
+    is there but is no times file is an error that names it: a typo must not silently
+    reorder a run."""
+    import json
+    from pathlib import Path
+
+    path = Path(path)
+    try:
+        doc = json.loads(path.read_text())
+    except FileNotFoundError:
+        return {}, {}
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise MFMError(f"{path}: not a stage-times file ({e}); [mfm] times in params.toml "
+                       f"names it (mfm publish writes it)") from None
+    stages = doc.get("stages") if isinstance(doc, dict) else None
+    if (not isinstance(doc, dict) or doc.get("version") != TIMES_VERSION
+            or not isinstance(stages, dict)):
+        raise MFMError(f"{path}: not a version-{TIMES_VERSION} stage-times file (expected "
+                       f"{{\"version\": {TIMES_VERSION}, \"profile\": ..., \"stages\": {{...}}}}); "
+                       f"[mfm] times in params.toml names it (mfm publish writes it)")
+    if doc.get("profile") != profile:
+        return {}, {}
+    out = {}
+    for name, e in stages.items():
+        ok = isinstance(e, dict) and all(
+            isinstance(e.get(k), int | float) and not isinstance(e.get(k), bool)
+            and math.isfinite(e[k]) and e[k] >= 0 for k in ("wall_time_s", "work_s"))
+        if not ok or not isinstance(e.get("map_items", 0), int):
+            raise MFMError(f"{path}: stage {name!r}: expected {{\"wall_time_s\": seconds, "
+                           f"\"work_s\": seconds, \"map_items\": count}}, got {e!r}")
+        out[name] = e
+    note = doc.get("measured") if isinstance(doc.get("measured"), dict) else {}
+    return out, note
 
 
 def _dependents(stages: dict[str, Stage], names: list[str]) -> dict[str, list[str]]:

@@ -101,6 +101,31 @@ class Engine:
         # the lock whose records a stage is told of its inputs (upstream_record): this run's,
         # or for `mfm verify` the workspace's, so that a rerun sees what the run it checks saw
         self.pinned_lock: dict[str, Any] | None = None
+        self._times: tuple[dict[str, dict[str, Any]], dict[str, Any]] | None = None
+
+    # -- the plan's costs ---------------------------------------------------------------------
+    def cost(self, name: str):
+        """A stage's cost for the plan (pipeline/plan.py): the lock's record of its last run;
+        for a stage the lock has not timed, the times file's (params.toml ``[mfm] times``,
+        written for this profile); else unknown."""
+        from .plan import cost_of
+
+        c = cost_of(self.lock["stages"].get(name))
+        return c if c.known else cost_of(self.times()[0].get(name))
+
+    def times(self) -> tuple[dict[str, dict[str, Any]], dict[str, Any]]:
+        """(stage -> cost fields, what measured them) of the ``[mfm] times`` file for this
+        profile; ({}, {}) without one."""
+        if self._times is None:
+            from .plan import read_times
+
+            f = self.params.config.get("times")
+            if f is not None and not isinstance(f, str):
+                raise MFMError(f"{self.params.source}: [mfm] times = {f!r}: expected the path "
+                               f"of a stage-times file, relative to the workspace")
+            self._times = (({}, {}) if not f else
+                           read_times(self.layout.root / f, self.params.profile))
+        return self._times
 
     # -- identity ---------------------------------------------------------------------------
     def dep_paths(self, st: Stage) -> dict[str, Path]:
@@ -495,11 +520,11 @@ class Engine:
         """How long until ``names`` (in topological order) are done on ``jobs`` cores: the
         scheduler's replay (pipeline/plan.py) on the lock's recorded costs, a running stage
         (``elapsed``: its seconds so far) counted with what is left of its recorded work."""
-        from .plan import Cost, cost_of, simulate
+        from .plan import Cost, simulate
 
         costs: dict[str, Cost] = {}
         for n in names:
-            c = cost_of(self.lock["stages"].get(n))
+            c = self.cost(n)
             done = (elapsed or {}).get(n)
             if c.known and done is not None:
                 left = max(0.0, 1.0 - done / max(c.wall(jobs), 1e-9))
@@ -509,7 +534,16 @@ class Engine:
             return ""
         wall, _ = simulate(self.graph.stages, names, costs, jobs)
         cores = f"{jobs} core{'s' if jobs > 1 else ''}"
-        return f", ETA ~{wall:.0f} s on {cores} from the last run's times"
+        filed = self.timed_by_file(names)
+        also = f" ({len(filed)} stages by {self.params.config['times']})" if filed else ""
+        return f", ETA ~{wall:.0f} s on {cores} from the last run's times{also}"
+
+    def timed_by_file(self, names: list[str]) -> list[str]:
+        """Those of ``names`` whose cost comes from the times file, not the lock."""
+        from .plan import cost_of
+
+        table = self.times()[0]
+        return [n for n in names if n in table and not cost_of(self.lock["stages"].get(n)).known]
 
     def record_frozen(self, st: Stage, d: Decision) -> None:
         """Keep the lock's record of a frozen raw output in step with what is on disk.

@@ -25,7 +25,7 @@ from typing import TYPE_CHECKING, Any
 from .child import Job, child_main, preload
 from .errors import MFMError
 from .jobserver import Jobserver, Tokens
-from .plan import cost_of, priorities
+from .plan import priorities
 from .states import Decision, Outcome, Result, RunReport, State
 from .workspace import make_writable_and_remove
 
@@ -80,8 +80,7 @@ class Scheduler:
         self.jobs, self.keep_going, self.dry_run = jobs, keep_going, dry_run
         # ready stages start longest recorded path first (pipeline/plan.py), then in
         # topological order: the chain that bounds the run never waits behind short work
-        level = priorities(engine.graph.stages, names,
-                           {n: cost_of(engine.lock["stages"].get(n)) for n in names})
+        level = priorities(engine.graph.stages, names, {n: engine.cost(n) for n in names})
         rank = {n: i for i, n in enumerate(names)}
         self.pending = sorted(names, key=lambda n: (-level[n], rank[n]))
         self.running: dict[Any, Running] = {}

@@ -17,6 +17,9 @@ import sys
 from pathlib import Path
 
 ITEMS = ("index.md", "index.html", "numbers.json", "figures", "tables")
+#: the stage times of the rebuild whose report this is: params.toml's [mfm] times names it, so a
+#: fresh clone's `mfm run` and `mfm dag --critical-path` have them (pipeline/plan.py)
+TIMES = "stage-times.json"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -60,6 +63,7 @@ def main(argv: list[str] | None = None) -> int:
             for item in ITEMS:
                 s = src / item
                 (shutil.copytree if s.is_dir() else shutil.copyfile)(s.resolve(), new / item)
+            timed = _write_times(src, new / TIMES, json.loads(numbers.read_text()))
             swap_in(new, dest)
     except KeyboardInterrupt as e:          # Ctrl-C, or SIGTERM/SIGHUP (pipeline.workspace)
         make_writable_and_remove(new)
@@ -75,8 +79,32 @@ def main(argv: list[str] | None = None) -> int:
               file=sys.stderr)
         return 2
     print(f"mfm publish: {profile} report copied to {dest}/ "
-          f"({len(list((dest / 'figures').glob('*.png')))} figures)")
+          f"({len(list((dest / 'figures').glob('*.png')))} figures"
+          + (f", {timed} stages' times in {TIMES}" if timed else f"; no lock beside {src}: no "
+             f"{TIMES}") + ")")
     return 0
+
+
+def _write_times(src: Path, path: Path, numbers: dict) -> int:
+    """The times file of the rebuild whose report ``src`` is: from the lock of its workspace
+    (beside the report's view), the report's profile, with the commit its provenance names and
+    the CPU the stages ran on. The number of stages written (0: no lock, nothing written)."""
+    from pipeline.lockfile import read_lock
+    from pipeline.plan import times_doc
+
+    lock_path = src.parent / "mfm.lock"
+    if not lock_path.is_file():
+        return 0
+    lock = read_lock(lock_path)
+    prov = numbers.get("provenance", {})
+    envs = {(e.get("env") or {}).get("cpu") for e in lock.get("stages", {}).values()}
+    envs.discard(None)
+    note = {"commit": prov.get("code_version"),
+            "cpu": (envs.pop() if len(envs) == 1 else
+                    "mixed: " + ", ".join(sorted(envs)) if envs else None)}
+    doc = times_doc(lock, prov.get("profile"), note)
+    path.write_text(json.dumps(doc, indent=1, sort_keys=True) + "\n")
+    return len(doc["stages"])
 
 
 def _same(a: Path, b: Path) -> bool:

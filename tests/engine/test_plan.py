@@ -131,3 +131,82 @@ def test_a_run_records_its_work_and_the_plan_reads_it(empty_ws):
     assert eta and f"ETA ~{one:.0f} s on 1 core from" in eta[0], eta
     secs = float(eta[0].split("ETA ~")[1].split()[0])
     assert abs(secs - sum(st[n]["work_s"] for n in "abcd")) <= 0.5 + 1e-9, eta   # rounded
+
+
+ORDERED = """
+    from pipeline import stage
+
+    def _stage(name, inputs):
+        @stage(name, inputs=inputs, outputs=["o"])
+        def run(ctx):
+            (ctx.out / "o").write_text(name)
+
+    _stage("a", [])
+    _stage("b", ["a"])
+    _stage("d", ["b", "c"])
+    _stage("c", [])
+"""
+
+
+def _times(ws: Workspace, doc) -> None:
+    import json
+
+    ws.write("params.toml", '[mfm]\nregistry = "toy.registry"\ntimes = "times.json"\n')
+    ws.write("times.json", doc if isinstance(doc, str) else json.dumps(doc))
+
+
+def _ran(out: str) -> list[str]:
+    """The stages in the order the run started them ("[k/n] running NAME: ...")."""
+    return [line.split()[2].rstrip(":") for line in out.splitlines()
+            if line.startswith("[") and "] running " in line]
+
+
+def test_a_fresh_workspace_is_ordered_and_planned_by_the_times_file(empty_ws):
+    """No lock (a fresh clone): the stages the times file ([mfm] times) has timed for this
+    profile order the run and the plan; without it the longest chain of stages goes first."""
+    ws: Workspace = empty_ws
+    ws.write("toy/ordered.py", ORDERED)
+    ws.write("toy/registry.py", "import toy.ordered  # noqa\n")
+    ws.params("")
+    r = ws.mfm("run", "--jobs", "1")
+    assert _ran(r.stdout + r.stderr) == ["a", "b", "c", "d"], r.stdout + r.stderr
+    import shutil
+
+    shutil.rmtree(ws.root / "artifacts")            # a fresh clone again: no lock, no cache
+    times = {"version": 1, "profile": "default", "measured": {"commit": "abc1234", "cpu": "X"},
+             "stages": {"a": {"wall_time_s": 1.0, "work_s": 1.0, "map_items": 0},
+                        "b": {"wall_time_s": 2.0, "work_s": 2.0, "map_items": 0},
+                        "c": {"wall_time_s": 30.0, "work_s": 30.0, "map_items": 0}}}
+    _times(ws, times)
+    r = ws.mfm("dag", "--critical-path", "--all", "-j", "1", "-j", "2")
+    out = r.stdout
+    assert "timed by the lock's last recorded run of each stage and, for the 3 it has not " \
+           "timed, times.json (the published rebuild's times: commit abc1234, cpu X)" in out, out
+    assert "no recorded time (counted as 0): d" in out, out
+    assert "1 core 33.00 s" in out and "2 cores 30.00 s" in out, out     # c beside a, b
+    r = ws.mfm("run", "--jobs", "1")
+    assert _ran(r.stdout + r.stderr) == ["c", "a", "b", "d"], r.stdout + r.stderr
+    st = ws.lock()["stages"]
+    assert all(st[n]["wall_time_s"] < 30 for n in "abcd")    # the lock's own times from now on
+    r = ws.mfm("dag", "--critical-path", "--all")
+    assert "times.json" not in r.stdout, r.stdout
+
+
+def test_a_times_file_of_another_profile_is_not_used_and_a_broken_one_is_named(empty_ws):
+    ws: Workspace = empty_ws
+    ws.write("toy/ordered.py", ORDERED)
+    ws.write("toy/registry.py", "import toy.ordered  # noqa\n")
+    other = {"version": 1, "profile": "paper", "stages": {
+        "c": {"wall_time_s": 30.0, "work_s": 30.0, "map_items": 0}}}
+    _times(ws, other)
+    r = ws.mfm("dag", "--critical-path", "--all")
+    assert "times.json" not in r.stdout and "no recorded time" in r.stdout, r.stdout
+    for bad, said in (("{not json", "not a stage-times file"),
+                      ('{"version": 7, "stages": {}}', "not a version-1 stage-times file"),
+                      ({"version": 1, "profile": "default",
+                        "stages": {"c": {"wall_time_s": -1, "work_s": 3}}}, "stage 'c'")):
+        _times(ws, bad)
+        r = ws.mfm("run", check=False)
+        assert r.returncode != 0 and "times.json" in r.stderr and said in r.stderr, r.stderr
+        assert "Traceback" not in r.stderr
+    assert not (ws.root / "artifacts" / "mfm.lock").exists() or not ws.lock().get("stages")

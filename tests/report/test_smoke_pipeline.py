@@ -116,6 +116,16 @@ def test_publish_copies_a_report_into_reports_and_refuses_a_smoke_one(smoke, tmp
     assert (dest / "README.md").read_text() == "kept\n" and not (dest / "stale.png").exists()
     assert (dest / "index.html").read_bytes() == (src / "index.html").read_bytes()
     assert len(list((dest / "figures").glob("*.png"))) == len(list((src / "figures").glob("*.png")))
+    # the stage times of the rebuild it came from, for a fresh clone's plan ([mfm] times)
+    import json
+
+    times = json.loads((dest / "stage-times.json").read_text())
+    lock = smoke.lock()["stages"]
+    assert times["profile"] == "smoke" and times["version"] == 1
+    assert sorted(times["stages"]) == sorted(lock)
+    assert all(times["stages"][n] == {k: lock[n][k] for k in ("wall_time_s", "work_s",
+                                                               "map_items")} for n in lock)
+    assert times["measured"]["cpu"] == lock["report"]["env"]["cpu"]
 
 
 def test_cleat_run_ends_in_a_figure_eight_with_fvt_in_phases_1_and_4(smoke):
