@@ -11,6 +11,9 @@ A stage is a plain function of a :class:`~pipeline.context.Context` plus a decla
 ``foreach`` may also be the name of a params key holding a list, or a count ``n`` (variants
 ``@1`` .. ``@n``: the folds of a cross-validation, one stage each, ``tactile.cnn_fold@3``).
 A params entry ``KEY@ITEM`` (``"dlo.cleat@cleat"``) is declared by that variant only.
+``inputs`` may be a dict ``{ITEM: [inputs]}`` for a ``foreach`` whose variants read different
+stages: ``inputs={"cleat": ["dlo.record@post"]}`` (the cleat is tuned on the post's recording;
+the post reads nothing). Its keys must be items of the ``foreach``.
 """
 
 from __future__ import annotations
@@ -34,7 +37,7 @@ class StageDecl:
         self,
         name: str,
         func: Callable[..., Any],
-        inputs: tuple[str, ...] = (),
+        inputs: tuple[str, ...] | dict[str, tuple[str, ...]] = (),
         params: tuple[str, ...] = (),
         outputs: tuple[str, ...] = (),
         deps: tuple[str, ...] = (),
@@ -94,7 +97,7 @@ _DECLS: dict[str, StageDecl] = {}
 def stage(
     name: str,
     *,
-    inputs: list[str] | tuple[str, ...] = (),
+    inputs: list[str] | tuple[str, ...] | dict[str, list[str] | tuple[str, ...]] = (),
     params: list[str] | tuple[str, ...] = (),
     outputs: list[str] | tuple[str, ...] = (),
     deps: list[str] | tuple[str, ...] = (),
@@ -110,6 +113,17 @@ def stage(
     for out in outputs:
         if out.startswith("/") or ".." in Path(out).parts:
             raise MFMError(f"stage {name}: output {out!r} must be relative to its output folder")
+    declared_inputs: tuple[str, ...] | dict[str, tuple[str, ...]]
+    if isinstance(inputs, dict):
+        if foreach is None:
+            raise MFMError(f"stage {name}: inputs per item (a dict) need a foreach")
+        if not all(isinstance(v, list | tuple) and all(isinstance(i, str) for i in v)
+                   for v in inputs.values()):
+            raise MFMError(f"stage {name}: inputs per item: expected {{ITEM: [stage, ...]}}, "
+                           f"got {inputs!r}")
+        declared_inputs = {str(k): tuple(v) for k, v in inputs.items()}
+    else:
+        declared_inputs = tuple(inputs)
 
     def register(func: Callable[..., Any]) -> Callable[..., Any]:
         old = _DECLS.get(name)
@@ -124,7 +138,7 @@ def stage(
         _DECLS[name] = StageDecl(
             name=name,
             func=func,
-            inputs=tuple(inputs),
+            inputs=declared_inputs,
             params=tuple(params),
             outputs=tuple(outputs),
             deps=tuple(deps),
@@ -207,7 +221,14 @@ def expand(decls: dict[str, StageDecl], values: dict[str, Any]) -> dict[str, Sta
                 )
         else:
             items = list(decl.foreach)
+        if isinstance(decl.inputs, dict):
+            unknown = sorted(set(decl.inputs) - {str(i) for i in items})
+            if unknown:
+                raise MFMError(f"stage {decl.name}: inputs name item(s) {', '.join(unknown)} "
+                               f"that its foreach does not have ({', '.join(map(str, items))})")
         for item in items:
+            inputs = (decl.inputs.get(str(item), ()) if isinstance(decl.inputs, dict)
+                      else decl.inputs)
             name = decl.name if item is None else f"{decl.name}@{item}"
             if name in stages:
                 raise MFMError(f"stage {name} is declared twice (foreach items repeat?)")
@@ -215,7 +236,7 @@ def expand(decls: dict[str, StageDecl], values: dict[str, Any]) -> dict[str, Sta
                 name=name,
                 decl=decl,
                 item=item,
-                inputs=[_subst(i, item) for i in decl.inputs],
+                inputs=[_subst(i, item) for i in inputs],
                 params=[_subst(p, item).partition("@")[0] for p in decl.params
                         if _for_item(p, item)],
                 outputs=[_subst(o, item) for o in decl.outputs],

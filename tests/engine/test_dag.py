@@ -47,6 +47,29 @@ def test_foreach_from_a_params_count_and_per_item_inputs():
             graph(("fold", [], "n"), values={"n": bad})
 
 
+def test_inputs_per_item_give_each_variant_its_own():
+    """A dict of inputs: one variant reads a sibling (the cleat the post), the other nothing;
+    an item the foreach does not have, or a dict without a foreach, is refused by name."""
+    def declare(name, **kw):
+        stage(name, outputs=["o"], **kw)(f)
+        from pipeline.registry import _DECLS
+        return {name: _DECLS.pop(name)}
+
+    d = declare("t.record", foreach=["post", "cleat"], inputs={"cleat": ["t.record@post"]})
+    g = build_graph(expand(d, {}))
+    assert g.stages["t.record@cleat"].upstream == ["t.record@post"]
+    assert g.stages["t.record@post"].upstream == []
+    assert g.order == ["t.record@post", "t.record@cleat"]
+    d = declare("t.rec2", foreach=["post", "cleat"], inputs={"cleet": ["t.rec2@post"]})
+    with pytest.raises(MFMError, match="t.rec2: inputs name item.s. cleet that its foreach "
+                                       "does not have .post, cleat."):
+        expand(d, {})
+    with pytest.raises(MFMError, match="t.rec3: inputs per item .a dict. need a foreach"):
+        declare("t.rec3", inputs={"post": ["x"]})
+    with pytest.raises(MFMError, match=r"t.rec4: inputs per item: expected \{ITEM"):
+        declare("t.rec4", foreach=["a"], inputs={"a": "x"})
+
+
 def test_declaration_name_as_input_means_all_variants():
     g = graph(("cnn", [], ["0", "1"]), ("evaluate", ["cnn"]))
     assert g.stages["evaluate"].upstream == ["cnn@0", "cnn@1"]
