@@ -181,6 +181,44 @@ def test_ziegler_nichols_over_a_task_finds_the_smallest_ultimate_gain_along_it()
         ziegler_nichols(probe, 0.05, 20.0, f_star, judge="all")
 
 
+def test_a_task_probe_that_rang_can_stop_there_with_the_same_result():
+    """stop_early: the probe is handed until(force so far, dt) and ends its run once a window
+    has rung. The same loop as above: the bisection, K_u, T_u and every probe's record are
+    those of the whole runs, and the ringing probes simulated less."""
+    dt, f_star = 0.002, 12.5
+    lengths: dict[float, int] = {}
+
+    def probe(k: float, until=None):
+        noise = np.random.default_rng(0).normal(0.0, 0.01, 3000)
+        f = np.zeros(3000)
+        e_prev = f_star
+        for i in range(1, len(f)):
+            c = 1.0 if 1000 <= i < 2000 else 0.5
+            e = f_star - f[i - 1]
+            f[i] = f[i - 1] + np.clip(c * k * e_prev, -1.0, 1.0) + noise[i]
+            e_prev = e
+            if until is not None and (i + 1) % 100 == 0 and until(f[: i + 1], dt):
+                f = f[: i + 1]
+                break
+        lengths[k] = len(f)
+        return f, dt, False
+
+    whole = ziegler_nichols(probe, 0.05, 20.0, f_star, ratio=1.02, max_probes=40,
+                            judge="every")
+    assert set(lengths.values()) == {3000}
+    lengths.clear()
+    early = ziegler_nichols(probe, 0.05, 20.0, f_star, ratio=1.02, max_probes=40,
+                            judge="every", stop_early=True)
+    assert early == whole                                   # every probe's entry too
+    rang = {h["k"] for h in early["probes"] if h["verdict"] == "sustained"}
+    assert rang and all(lengths[k] < 3000 for k in rang)
+    assert all(lengths[h["k"]] == 3000 for h in early["probes"] if h["k"] not in rang)
+    # judged on the last window only there is nothing to stop for: the probe is not asked
+    lengths.clear()
+    ziegler_nichols(probe, 0.05, 20.0, f_star, ratio=1.02, max_probes=40, stop_early=True)
+    assert set(lengths.values()) == {3000}
+
+
 def _ros2_codec(msgtype: str):
     """mcap-ros2-support's encoder and decoder of one of our schemas (the reference)."""
     require("mcap_ros2")

@@ -19,10 +19,11 @@ from __future__ import annotations
 import json
 import math
 import time
+from pathlib import Path
 
 import numpy as np
 
-from pipeline import stage
+from pipeline import MFMError, stage
 from stages.logs.recording import package_version, start_ns
 
 TOPICS = {
@@ -149,9 +150,11 @@ def tuned_gains(dlo, robot, post: dict, tune: dict, seed: int) -> tuple[dict, fl
     whole = tune["probe"] == "task"
     seconds = post["duration_s"] if whole else tune["probe_s"]
     probe = post_probe(dlo, "FT", geo, robot, post_scene(post), seed, seconds)
+    # a task-wide probe that has rung ends there: the same verdict, less simulation (the
+    # rope's two ringing paper probes rang 13 and 15 s into their 30 s)
     zn = ziegler_nichols(probe, tune["k_lo"], tune["k_hi"], post["f_star"],
                          ratio=tune["ratio"], window_s=tune["window_s"],
-                         judge="every" if whole else "last")
+                         judge="every" if whole else "last", stop_early=whole)
     return zn, time.perf_counter() - t
 
 
@@ -163,13 +166,12 @@ def cleat_run(job: dict) -> dict:
     dlo = DLO(**job["dlo"])
     robot = robot_config(job["robot"])
     cleat = job["cleat"]
-    zn, t_tune = tuned_gains(dlo, robot, job["post"], job["tuning"], job["tune_seed"])
     # FVT linearised about u_f = 0 is the FT loop with gain x* k_P (post_runs), so the gains
     # that give the cleat's loop the FT loop's tuning are the FT gains over the speed the cleat
     # runs at (x* = dlo.cleat.speed), not over the post's x*
     scale = 1.0 / cleat["speed"]
-    cleat = dict(cleat, kp=job["tuning"]["kp_factor"] * zn["zn_kp"] * scale,
-                 kd=job["tuning"]["kd_factor"] * zn["zn_kd"] * scale)
+    zn, t_tune, ft_kp, ft_kd = cleat_ft_tuning(job, dlo, robot)
+    cleat = dict(cleat, kp=ft_kp * scale, kd=ft_kd * scale)
     cleat["derivative_tau"] = derivative_tau(cleat["kp"], cleat["kd"],
                                              job["tuning"]["derivative_filter_n"])
     scene = Scene(kind="cleat", hand_pitch_deg=float(cleat["hand_pitch_deg"]))
@@ -179,10 +181,24 @@ def cleat_run(job: dict) -> dict:
     info = dict(log.info)
     info.update({"kp": cleat["kp"], "kd": cleat["kd"], "derivative_tau_s":
                  cleat["derivative_tau"], "force_tau_s": robot.force_tau, "tuning_wall_s": t_tune,
+                 "tuned_on": ("post ft-rope.mcap" if job["post_tuning"] is not None
+                              else "this testbed"),
                  **{k: v for k, v in zn.items() if k != "probes"}})
     info["rtf"] = float(log.rows[-1][0]) / info["wall_s"] if log.rows else math.nan
     return {"messages": encode_run(log, job["t0_ns"]), "info": info, "probes": zn["probes"],
             "phases": log.phases, "demo": demo, "name": "fvt-rope", "controller": "FVT"}
+
+
+def cleat_ft_tuning(job: dict, dlo, robot) -> tuple[dict, float, float, float]:
+    """The FT loop's tuning the cleat's gains come from: (Ziegler-Nichols results and probes,
+    seconds spent probing, FT k_P, FT k_D). The post's FT rope run's (``job["post_tuning"]``,
+    post_rope_tuning) when there is one; else the FT loop probed here, as the post does."""
+    tuned = job["post_tuning"]
+    if tuned is not None:
+        return tuned["zn"], 0.0, tuned["kp"], tuned["kd"]
+    zn, t_tune = tuned_gains(dlo, robot, job["post"], job["tuning"], job["tune_seed"])
+    return (zn, t_tune, job["tuning"]["kp_factor"] * zn["zn_kp"],
+            job["tuning"]["kd_factor"] * zn["zn_kd"])
 
 
 def _write_demo(path, demo: dict, t0_ns: int, meta: dict) -> None:
@@ -208,8 +224,10 @@ def _write_demo(path, demo: dict, t0_ns: int, meta: dict) -> None:
 
 
 @stage("dlo.record", foreach=["post", "cleat"], recording=True,
-       # the cleat is tuned on the post's rope and reads the post's table; the post never reads
-       # the cleat's, so a cleat param reruns only the cleat
+       # the cleat is tuned on the post's rope: it reads the post's FT rope run (its gains and
+       # probes) and the post's table; the post never reads the cleat's, so a cleat param
+       # reruns only the cleat
+       inputs={"cleat": ["dlo.record@post"]},
        params=["dlo.record", "dlo.robot", "wam", "dlo.fishing_line@post", "dlo.rope", "dlo.post",
                "dlo.cleat@cleat", "dlo.tuning"],
        outputs=["dlo/{item}/"])
@@ -268,9 +286,13 @@ def _record_cleat(ctx, folder, rec: dict, robot: dict, post: dict, tuning: dict)
     cleat = ctx.params.table("dlo.cleat")
     dlo = dlo_from(ctx.params, "rope")
     t0 = _start_ns(rec["start_time"], 10)
+    tuned = post_rope_tuning(ctx.input("dlo.record@post", "dlo/post"))
+    if tuned is None:
+        ctx.log.info("the post has no FT rope run stating its gains: the cleat's loop is "
+                     "tuned on this testbed (dlo.tuning)")
     job = {"dlo": dataclasses.asdict(dlo), "robot": robot, "post": post, "tuning": tuning,
            "cleat": cleat, "seed": ctx.seed("cleat"), "tune_seed": ctx.seed("post-rope"),
-           "t0_ns": t0 + 1_200_000_000_000}
+           "post_tuning": tuned, "t0_ns": t0 + 1_200_000_000_000}
     (res,) = list(ctx.imap(cleat_run, [job], desc="dlo.record@cleat"))
     _write_demo(folder / "demonstration.mcap", res["demo"], t0, {
         "task": "cleat", "source": "simulation (synthetic hand-guided demonstration)",
@@ -288,6 +310,55 @@ def _record_cleat(ctx, folder, rec: dict, robot: dict, post: dict, tuning: dict)
                  " ".join(info["cleat_passes"]))
     ctx.metrics({"cleat": {k: info[k] for k in ("kp", "kd", "wall_s", "rtf", "cleat_passes",
                                                 "activated_at_s")}})
+
+
+#: what a post run's 'run' record states of its Ziegler-Nichols tuning (beside kp and kd)
+ZN_KEYS = ("k_u", "t_u", "zn_kp", "zn_kd")
+
+
+def post_rope_tuning(folder: Path) -> dict | None:
+    """The FT loop's tuning of the rope on the post, as the post's recording states it: the
+    gains its ``ft-rope.mcap`` ran with (``kp``, ``kd`` of its 'run' record) and the
+    Ziegler-Nichols results and probes behind them (``k_u``, ``t_u``, ``zn_kp``, ``zn_kd``,
+    ``tuning_probes``, where the record has them). None when the post has no FT rope run or
+    its record states no gains (a lab's log may not): the cleat is then tuned on the testbed.
+    A run whose record is damaged or states a gain that is no finite number >= 0 is an error
+    that names the file and the key."""
+    from stages.logs.reader import LogError, scan_mcap
+
+    path = Path(folder) / "ft-rope.mcap"
+    if not path.is_file():
+        return None
+    try:
+        scan = scan_mcap(path, set())
+        damage = scan.damage()
+        if damage:
+            raise LogError(path, damage)
+    except LogError as e:
+        raise MFMError(f"dlo.record@cleat: the cleat is tuned on the post's FT rope run, "
+                       f"but {e}") from None
+    run = scan.metadata.get("run", {})
+    if "kp" not in run or "kd" not in run:
+        return None
+
+    def number(key: str) -> float:
+        try:
+            v = float(run[key])
+        except ValueError:
+            v = math.nan
+        if not (math.isfinite(v) and v >= 0.0):
+            raise MFMError(f"dlo.record@cleat: {path}: the 'run' record's {key} = {run[key]!r}: "
+                           f"expected a finite number >= 0 (the cleat takes the post's FT "
+                           f"rope gains)")
+        return v
+
+    zn = {k: number(k) for k in ZN_KEYS if k in run}
+    try:
+        zn["probes"] = json.loads(run.get("tuning_probes", "[]"))
+    except json.JSONDecodeError:
+        raise MFMError(f"dlo.record@cleat: {path}: the 'run' record's tuning_probes is not "
+                       f"JSON") from None
+    return {"kp": number("kp"), "kd": number("kd"), "zn": zn}
 
 
 def write_run(path, meta: dict, robot: dict, res: dict) -> None:

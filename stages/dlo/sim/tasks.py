@@ -24,6 +24,7 @@ from stages.dlo.sim.testbed import DLO, POST_TASK, DLOTestbed, RobotConfig, Scen
 
 NAN3 = (math.nan, math.nan, math.nan)
 SHAPE_EVERY_S = 0.5
+STOP_CHECK_S = 1.0      # how often run_post asks its stop(log) whether to end the run
 
 
 @dataclass
@@ -98,11 +99,14 @@ def post_testbed(dlo: DLO, geo: PostGeometry, robot: RobotConfig, scene: Scene,
 def run_post(dlo: DLO, controller: str, kp: float, kd: float, geo: PostGeometry,
              duration: float, robot: RobotConfig, scene: Scene, seed: int,
              settle_s: float = 0.5, abort_force: float = math.inf,
-             derivative_tau: float = 0.0) -> RunLog:
+             derivative_tau: float = 0.0, stop=None) -> RunLog:
     """Wrap the DLO around the post for ``duration`` s with the FT or FVT controller.
 
     The controller takes over at t = 0 from the settled, barely taut DLO: the force reference
-    steps to f* (the step response of Figure 4.11) while the circular reference starts."""
+    steps to f* (the step response of Figure 4.11) while the circular reference starts.
+    ``stop(log)``, called every STOP_CHECK_S of the run, ends it early when True (a tuning
+    probe whose verdict is in: ``log.info["stopped_at_s"]``); the steps before are those of
+    the whole run."""
     tb = post_testbed(dlo, geo, robot, scene, seed)
     try:
         tb.settle(settle_s)
@@ -126,6 +130,7 @@ def run_post(dlo: DLO, controller: str, kp: float, kd: float, geo: PostGeometry,
         log.events.append((0.0, "wrap", "start"))
         wall = time.perf_counter()
         zero3 = (0.0, 0.0, 0.0)
+        check = max(1, int(round(STOP_CHECK_S / dt)))
         for k in range(n):
             if controller == "FT":
                 v = ctl.step(ref[k], step.force)
@@ -143,6 +148,9 @@ def run_post(dlo: DLO, controller: str, kp: float, kd: float, geo: PostGeometry,
             log.shape(tb)
             if not math.isfinite(step.force[0]) or float(np.abs(step.force).max()) > abort_force:
                 log.info["aborted_at_s"] = step.t
+                break
+            if stop is not None and (k + 1) % check == 0 and stop(log):
+                log.info["stopped_at_s"] = step.t
                 break
         log.events.append((step.t, "wrap", "end"))
         log.shape(tb, force=True)
@@ -183,12 +191,17 @@ def post_probe(dlo: DLO, controller: str, geo: PostGeometry, robot: RobotConfig,
     import dataclasses
 
     unlimited = dataclasses.replace(robot, v_max=math.inf)
+    dt = 1.0 / robot.control_hz
 
-    def probe(k: float):
+    def force_magnitude(log: RunLog) -> np.ndarray:
+        return np.linalg.norm(log.array()[:, 1:4], axis=1)
+
+    def probe(k: float, until=None):
+        """``until(force magnitude so far, dt)``: end the run once it is True (ziegler_nichols'
+        stop_early: the probe has rung, and nothing after enters its verdict)."""
+        stop = None if until is None else (lambda log: until(force_magnitude(log), dt))
         log = run_post(dlo, controller, k, 0.0, geo, seconds, unlimited, scene, seed,
-                       abort_force=6.0 * geo.f_star)
-        a = log.array()
-        return (np.linalg.norm(a[:, 1:4], axis=1), 1.0 / robot.control_hz,
-                "aborted_at_s" in log.info)
+                       abort_force=6.0 * geo.f_star, stop=stop)
+        return force_magnitude(log), dt, "aborted_at_s" in log.info
 
     return probe
