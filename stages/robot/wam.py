@@ -119,25 +119,38 @@ def dh_forward(q: list[float] | tuple[float, ...]) -> list[list[float]]:
 def kinematics(q, tool=(0.0, 0.0, 0.0)):
     """Pose and 6 x 7 geometric Jacobian of a point ``tool`` (metres, in the last DH frame).
 
-    numpy, for control loops (about 30 us): returns (position (3,), rotation (3, 3),
-    jacobian (6, 7)); the Jacobian's rows are [linear; angular] in the base frame."""
+    numpy, for control loops (the DLO testbed calls it twice a control step): returns
+    (position (3,), rotation (3, 3), jacobian (6, 7)); the Jacobian's rows are [linear;
+    angular] in the base frame. The cross products are written out as np.cross computes them
+    (each component a product minus a product), the DH rows' constant terms computed once, and
+    the Jacobian is in Fortran order as the np.vstack of transposes it replaces left it: a
+    product with it calls BLAS with the same layout, hence the same kernel and the same bits
+    (in C order the DLO runs' last bits moved, and a cleat run's force error by 2 %)."""
     import numpy as np
 
     t = np.eye(4)
-    origins, axes = [t[:3, 3].copy()], [t[:3, 2].copy()]
-    for i in range(7):
+    origins, axes = np.empty((8, 3)), np.empty((8, 3))
+    origins[0], axes[0] = t[:3, 3], t[:3, 2]
+    for i, (ca, sa, a, d) in enumerate(_DH_CONST):
         ct, st = math.cos(q[i]), math.sin(q[i])
-        ca, sa = math.cos(DH_ALPHA[i]), math.sin(DH_ALPHA[i])
-        row = np.array([[ct, -st * ca, st * sa, DH_A[i] * ct],
-                        [st, ct * ca, -ct * sa, DH_A[i] * st],
-                        [0.0, sa, ca, DH_D[i]],
+        row = np.array([[ct, -st * ca, st * sa, a * ct],
+                        [st, ct * ca, -ct * sa, a * st],
+                        [0.0, sa, ca, d],
                         [0.0, 0.0, 0.0, 1.0]])
         t = t @ row
-        origins.append(t[:3, 3].copy())
-        axes.append(t[:3, 2].copy())
+        origins[i + 1], axes[i + 1] = t[:3, 3], t[:3, 2]
     rot = t[:3, :3]
     p = t[:3, 3] + rot @ np.asarray(tool, dtype=float)
-    z = np.array(axes[:7])
-    o = np.array(origins[:7])
-    jac = np.vstack([np.cross(z, p - o).T, z.T])
+    z = axes[:7]
+    r = p - origins[:7]
+    jac = np.empty((6, 7), order="F")
+    jac[0] = z[:, 1] * r[:, 2] - z[:, 2] * r[:, 1]
+    jac[1] = z[:, 2] * r[:, 0] - z[:, 0] * r[:, 2]
+    jac[2] = z[:, 0] * r[:, 1] - z[:, 1] * r[:, 0]
+    jac[3:] = z.T
     return p, rot, jac
+
+
+#: each DH row's constant terms: cos and sin of alpha, a, d
+_DH_CONST = tuple((math.cos(DH_ALPHA[i]), math.sin(DH_ALPHA[i]), DH_A[i], DH_D[i])
+                  for i in range(7))

@@ -319,8 +319,10 @@ class Testbed:
             q = [st[0] for st in states]
             qd = [st[1] for st in states]
             grav = inverse_dynamics(arm, q, qd, zeros9, physicsClientId=cid)
+            # the arm's 7 joints: q, qd and grav go on with the two fingers'
             tau = [kp_i * (q0_i + dq_i * s_d - q_i) + kd_i * (dq_i * v_d - qd_i) + g_i
-                   for (kp_i, q0_i, dq_i, kd_i), q_i, qd_i, g_i in zip(joint_gains, q, qd, grav)]
+                   for (kp_i, q0_i, dq_i, kd_i), q_i, qd_i, g_i
+                   in zip(joint_gains, q, qd, grav, strict=False)]
             # grip: ramp the squeeze up, hold it, open on release
             grip = spec.grip_force * min(1.0, t / grip_ramp) if t < t_release else -3.0
             set_motors(arm, all_j, torque, forces=tau + [grip + grav[7], grip + grav[8]],
