@@ -146,6 +146,28 @@ def test_ziegler_nichols_finds_the_ultimate_gain_of_a_sampled_loop():
     assert not aborted and abs(f[-200:] - f_star).max() < 1e-3 * f_star
 
 
+def _task_loop(dt: float, f_star: float, lengths: dict | None = None):
+    """A P-only probe of the sampled loop below whose plant gain c is 0.5, then 1.0 from 2 to
+    4 s, then 0.5 again; it honours ``until`` (checked every 100 samples) and notes each run's
+    length in ``lengths``."""
+    def probe(k: float, until=None):
+        noise = np.random.default_rng(0).normal(0.0, 0.01, 3000)
+        f = np.zeros(3000)
+        e_prev = f_star
+        for i in range(1, len(f)):
+            c = 1.0 if 1000 <= i < 2000 else 0.5
+            e = f_star - f[i - 1]
+            f[i] = f[i - 1] + np.clip(c * k * e_prev, -1.0, 1.0) + noise[i]
+            e_prev = e
+            if until is not None and (i + 1) % 100 == 0 and until(f[: i + 1], dt):
+                f = f[: i + 1]
+                break
+        if lengths is not None:
+            lengths[k] = len(f)
+        return f, dt, False
+    return probe
+
+
 def test_ziegler_nichols_over_a_task_finds_the_smallest_ultimate_gain_along_it():
     """The same sampled loop with a plant gain that changes along the task (c = 0.5, then 1.0
     from 2 to 4 s, then 0.5 again, as the arm's configuration changes), its rate limited so an
@@ -155,18 +177,7 @@ def test_ziegler_nichols_over_a_task_finds_the_smallest_ultimate_gain_along_it()
     one configuration) the bisection finds 2; judged over every window of the whole task, 1,
     the gain a controller for the whole task must stay under."""
     dt, f_star = 0.002, 12.5
-
-    def probe(k: float):
-        noise = np.random.default_rng(0).normal(0.0, 0.01, 3000)
-        f = np.zeros(3000)
-        e_prev = f_star
-        for i in range(1, len(f)):
-            c = 1.0 if 1000 <= i < 2000 else 0.5
-            e = f_star - f[i - 1]
-            f[i] = f[i - 1] + np.clip(c * k * e_prev, -1.0, 1.0) + noise[i]
-            e_prev = e
-        return f, dt, False
-
+    probe = _task_loop(dt, f_star)
     last = ziegler_nichols(probe, 0.05, 20.0, f_star, ratio=1.02, max_probes=40)
     every = ziegler_nichols(probe, 0.05, 20.0, f_star, ratio=1.02, max_probes=40,
                             judge="every")
@@ -187,21 +198,7 @@ def test_a_task_probe_that_rang_can_stop_there_with_the_same_result():
     those of the whole runs, and the ringing probes simulated less."""
     dt, f_star = 0.002, 12.5
     lengths: dict[float, int] = {}
-
-    def probe(k: float, until=None):
-        noise = np.random.default_rng(0).normal(0.0, 0.01, 3000)
-        f = np.zeros(3000)
-        e_prev = f_star
-        for i in range(1, len(f)):
-            c = 1.0 if 1000 <= i < 2000 else 0.5
-            e = f_star - f[i - 1]
-            f[i] = f[i - 1] + np.clip(c * k * e_prev, -1.0, 1.0) + noise[i]
-            e_prev = e
-            if until is not None and (i + 1) % 100 == 0 and until(f[: i + 1], dt):
-                f = f[: i + 1]
-                break
-        lengths[k] = len(f)
-        return f, dt, False
+    probe = _task_loop(dt, f_star, lengths)
 
     whole = ziegler_nichols(probe, 0.05, 20.0, f_star, ratio=1.02, max_probes=40,
                             judge="every")
