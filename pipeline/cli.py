@@ -215,7 +215,7 @@ def _plan(eng: Any, targets: list[str], jobs: list[int] | None, every: bool = Fa
         timed = "timed by the lock's last recorded run of each stage"
     else:
         m = eng.times()[1]
-        on = ", ".join(f"{k} {m[k]}" for k in ("commit", "cpu", "cores") if m.get(k) is not None)
+        on = ", ".join(f"{k} {m[k]}" for k in ("commit", "cpu") if m.get(k) is not None)
         timed = (("timed by the lock's last recorded run of each stage and, for the "
                   f"{len(filed)} it has not timed, " if len(filed) < len(reruns) else "timed by ")
                  + f"{eng.params.config['times']} (the published rebuild's times"

@@ -38,8 +38,6 @@ from .errors import MFMError
 from .registry import Stage
 
 TIMES_VERSION = 1
-#: the lock-entry fields a cost is made of (cost_of), the only ones a times file keeps
-TIME_FIELDS = ("wall_time_s", "work_s", "map_items")
 
 
 @dataclass(frozen=True)
@@ -64,12 +62,15 @@ def cost_of(entry: dict[str, Any] | None) -> Cost:
 
 def times_doc(lock: dict[str, Any], profile: str, note: dict[str, Any]) -> dict[str, Any]:
     """A times file's content from a lock: each stage of ``profile`` it timed, with the cost
-    fields only (no wall clock, no paths), and ``note`` (what measured them: CPU, cores,
-    commit) as its provenance."""
+    fields only (no wall clock, no paths; an entry from before the engine recorded work counts
+    its wall time as its work, as cost_of does), and ``note`` (what measured them: the commit,
+    the CPU) as its provenance."""
     stages = {}
     for name, entry in sorted((lock.get("stages") or {}).items()):
-        if entry.get("profile") == profile and entry.get("wall_time_s") is not None:
-            stages[name] = {k: entry[k] for k in TIME_FIELDS if entry.get(k) is not None}
+        c = cost_of(entry)
+        if entry.get("profile") == profile and c.known:
+            stages[name] = {"wall_time_s": entry["wall_time_s"], "work_s": c.work_s,
+                            "map_items": int(entry.get("map_items") or 0)}
     return {"version": TIMES_VERSION, "profile": profile, "measured": note, "stages": stages}
 
 

@@ -210,3 +210,25 @@ def test_a_times_file_of_another_profile_is_not_used_and_a_broken_one_is_named(e
         assert r.returncode != 0 and "times.json" in r.stderr and said in r.stderr, r.stderr
         assert "Traceback" not in r.stderr
     assert not (ws.root / "artifacts" / "mfm.lock").exists() or not ws.lock().get("stages")
+
+
+def test_a_times_file_written_from_a_lock_is_read_back_with_the_same_costs(tmp_path):
+    """times_doc keeps what cost_of reads, and an entry from before the engine recorded work
+    (wall time only) becomes one read_times accepts, its work its wall time; other profiles'
+    entries and untimed ones are left out."""
+    import json
+
+    from pipeline.plan import read_times, times_doc
+
+    lock = {"stages": {
+        "a": {"profile": "paper", "wall_time_s": 5.0, "work_s": 19.5, "map_items": 4},
+        "old": {"profile": "paper", "wall_time_s": 12.0},
+        "smoke": {"profile": "smoke", "wall_time_s": 1.0, "work_s": 1.0, "map_items": 0},
+        "untimed": {"profile": "paper", "wall_time_s": None}}}
+    path = tmp_path / "times.json"
+    path.write_text(json.dumps(times_doc(lock, "paper", {"commit": "abc", "cpu": "X"})))
+    table, note = read_times(path, "paper")
+    assert sorted(table) == ["a", "old"] and note == {"commit": "abc", "cpu": "X"}
+    assert {n: cost_of(e) for n, e in table.items()} == {
+        n: cost_of(lock["stages"][n]) for n in ("a", "old")}
+    assert read_times(path, "smoke") == ({}, {})
