@@ -7,6 +7,12 @@ nn.Conv3d / nn.Conv2d and a concatenation, built here from the same weights. Bot
 same batches with the stage's loss and optimiser, one thread, in alternating rounds (the
 machine is shared: the ratio of the medians is the figure). Before timing, both compute the
 same forward pass and gradients (relative differences printed).
+
+Under the instruction-set pin the stages run under (`isa = "portable"`, pipeline/process.py:
+MKL in its compatible branch, about a third of its own dispatch's speed at these shapes), and
+beside the previous kernels of ours ("ours_mkl": torch.addmm, MKL's, and the 12-axis permute
+of the grids; the stage's until 2026-12-25) against which the current ones (every product and
+its gradients by oneDNN, stages.tactile.cnn.addmm, and the grids by one gather) are measured.
 """
 
 from __future__ import annotations
@@ -95,7 +101,42 @@ def tf_gradients(net) -> dict[str, np.ndarray]:
     return out
 
 
+def _permuted(grid, order):
+    """The grids' blocked order by the 12-axis permute (the stage's until 2026-12-25)."""
+    from stages.tactile.force_net import _BLOCKED
+
+    n = len(grid)
+    return grid.reshape(n, *(2,) * 11).permute(_BLOCKED).reshape(n * 256, 8)
+
+
+def previous_model(weights):
+    """build_model with the kernels it had until 2026-12-25: torch.addmm and the permute."""
+    import torch
+
+    from stages.tactile import cnn, force_net
+
+    kept = cnn.addmm, force_net._blocked
+    cnn.addmm = torch.addmm                     # build_model binds it when called
+    try:
+        model = force_net.build_model(weights)
+    finally:
+        cnn.addmm = kept[0]
+    forward = model.forward
+
+    def previous_forward(*a):                   # forward looks _blocked up when it runs
+        force_net._blocked = _permuted
+        try:
+            return forward(*a)
+        finally:
+            force_net._blocked = kept[1]
+    model.forward = previous_forward
+    return model
+
+
 def main() -> None:
+    from pipeline.process import pin_isa
+
+    pin_isa("portable")                         # before torch is loaded, as a stage does
     import torch
 
     from stages.tactile.force_net import build_model, voxelise
@@ -106,7 +147,8 @@ def main() -> None:
     el, cp = (torch.from_numpy(g) for g in voxelise(data["tared"]))
     f, nrm = torch.from_numpy(data["force"]), torch.from_numpy(data["normal"])
     w = random_weights(np.random.default_rng(1))
-    models = {"ours": build_model(w).train(), "conv_port": conv_port(w)}
+    models = {"ours": build_model(w).train(), "ours_mkl": previous_model(w).train(),
+              "conv_port": conv_port(w)}
     # the same function: outputs and the loss's gradient on one batch
     outs, grads = {}, {}
     for k, m in models.items():
@@ -117,10 +159,14 @@ def main() -> None:
             n: p.grad.numpy() for n, p in m.tf_variables().items()}
         m.zero_grad(set_to_none=True)
     ref = outs["conv_port"]
-    out_rel = float(np.abs(outs["ours"] - ref).max() / np.abs(ref).max())
-    grad_rel = max(float(np.abs(g - grads["conv_port"][n]).max()
-                         / max(np.abs(grads["conv_port"][n]).max(), 1e-30))
-                   for n, g in grads["ours"].items())
+
+    def rel(k):
+        return (float(np.abs(outs[k] - ref).max() / np.abs(ref).max()),
+                max(float(np.abs(g - grads["conv_port"][n]).max()
+                          / max(np.abs(grads["conv_port"][n]).max(), 1e-30))
+                    for n, g in grads[k].items()))
+    out_rel, grad_rel = rel("ours")
+    out_rel_mkl, grad_rel_mkl = rel("ours_mkl")
     opts = {k: torch.optim.Adam(m.parameters(), lr=1e-3) for k, m in models.items()}
     rates: dict[str, list[float]] = {k: [] for k in models}
     for _ in range(ROUNDS):
@@ -136,14 +182,19 @@ def main() -> None:
     med = {k: float(np.median(v)) for k, v in rates.items()}
     paper = 20000 * 15
     write_result("bench_force_retrain", {
-        "benchmark": "force_retrain", "cpus": os.cpu_count(), "threads": 1, "batch": BATCH,
+        "benchmark": "force_retrain", "isa": "portable", "cpus": os.cpu_count(), "threads": 1,
+        "batch": BATCH,
         "samples_per_round": SAMPLES, "rounds": ROUNDS,
         "ours_samples_per_s_median": round(med["ours"]),
         "conv_port_samples_per_s_median": round(med["conv_port"]),
+        "ours_mkl_samples_per_s_median": round(med["ours_mkl"]),
         "speedup": round(med["ours"] / med["conv_port"], 2),
+        "speedup_over_ours_mkl": round(float(np.median(
+            [a / b for a, b in zip(rates["ours"], rates["ours_mkl"], strict=True)])), 3),
         "paper_training_min_ours": round(paper / med["ours"] / 60, 1),
         "paper_training_min_conv_port": round(paper / med["conv_port"] / 60, 1),
         "output_max_rel_diff": out_rel, "gradient_max_rel_diff": grad_rel,
+        "ours_mkl_output_max_rel_diff": out_rel_mkl, "ours_mkl_gradient_max_rel_diff": grad_rel_mkl,
     })
 
 

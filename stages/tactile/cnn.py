@@ -149,6 +149,45 @@ def _mm(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     return a @ b
 
 
+def _onednn_ok(*ts: torch.Tensor) -> bool:
+    """Whether ``_mm`` takes oneDNN's product for these tensors (float32 on the CPU, outside
+    autocast)."""
+    return (all(t.device.type == "cpu" and t.dtype == torch.float32 for t in ts)
+            and torch.backends.mkldnn.is_available() and not torch.is_autocast_enabled("cpu"))
+
+
+class _Addmm(torch.autograd.Function):
+    """``add + x @ w`` with the product and both its gradients by ``_mm`` (oneDNN's)."""
+
+    @staticmethod
+    def forward(ctx, add, x, w):
+        ctx.save_for_backward(x, w)
+        ctx.add_shape = add.shape
+        return _mm(x, w).add_(add)
+
+    @staticmethod
+    def backward(ctx, g):
+        x, w = ctx.saved_tensors
+        grad_x = _mm(g, w.t()) if ctx.needs_input_grad[1] else None
+        grad_w = None
+        if ctx.needs_input_grad[2]:
+            # x^T g with the narrower of the two as the transposed operand, which oneDNN copies
+            # (2-3x the product's time for the wider one; measured on the force network's shapes)
+            grad_w = _mm(g.t(), x).t() if x.shape[1] > g.shape[1] else _mm(x.t(), g)
+        grad_add = g.sum_to_size(ctx.add_shape) if ctx.needs_input_grad[0] else None
+        return grad_add, grad_x, grad_w
+
+
+def addmm(add: torch.Tensor, x: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
+    """``torch.addmm(add, x, w)`` (``add`` a bias row or a full (n, out) term), in float32 on
+    the CPU with the product and its gradients by oneDNN (``_mm``): under ``isa = "portable"``
+    torch.addmm and its backward run MKL's compatible branch, about a third of oneDNN's speed
+    (benchmarks/bench_force_retrain.py). Elsewhere (autocast, CUDA, other dtypes) torch.addmm."""
+    if _onednn_ok(add, x, w):
+        return _Addmm.apply(add, x, w)
+    return torch.addmm(add, x, w)
+
+
 class _GemmGradConv(torch.autograd.Function):
     """``conv``'s forward as it is (oneDNN); its backward as matrix products (``_mm``): the
     weight gradient is grad_out^T @ patches, the bias gradient grad_out's sum, and the input

@@ -285,6 +285,16 @@ def in_plane_angle(force_bt: np.ndarray, contact_angle: float) -> np.ndarray:
 _BLOCKED = (0, 1, 5, 2, 6, 9, 3, 7, 10, 4, 8, 11)
 
 
+def _blocked(grid, order):
+    """(n, 16, 16, 8) grids -> (n x 256 cells, 8 voxels of a patch): one gather by ``order``,
+    the voxels' flat indices in _BLOCKED order (the same values as
+    ``grid.reshape(n, *(2,) * 11).permute(_BLOCKED)``, whose strided copy took ~30x longer)."""
+    import torch
+
+    n = len(grid)
+    return torch.index_select(grid.reshape(n, 2048), 1, order.to(grid.device)).reshape(n * 256, 8)
+
+
 def build_model(weights: dict[str, np.ndarray]):
     """The torch port with the checkpoint's weights, kept in the checkpoint's TF layouts.
 
@@ -295,9 +305,12 @@ def build_model(weights: dict[str, np.ndarray]):
     remain (a 3-D convolution on CPU was most of a training step). The merge of the two
     branches needs no concatenation either: Conv_2's kernel splits into the rows of each branch.
     Same function as the TensorFlow graph (the reference vectors,
-    tests/tactile/test_force_net.py)."""
+    tests/tactile/test_force_net.py). Every product runs through stages.tactile.cnn.addmm
+    (oneDNN's, forward and backward, in float32 on the CPU)."""
     import torch
     from torch import nn
+
+    from stages.tactile.cnn import addmm
 
     F = torch.nn.functional
 
@@ -317,8 +330,7 @@ def build_model(weights: dict[str, np.ndarray]):
             """x @ kernel + bias; ``rows``: x holds only these input channels; ``add``: a
             partial product of the other channels, added instead of the bias."""
             w = self.weight if rows is None else self.weight[..., rows, :]
-            return torch.addmm(self.bias if add is None else add, x,
-                               w.reshape(x.shape[-1], -1))
+            return addmm(self.bias if add is None else add, x, w.reshape(x.shape[-1], -1))
 
     class LayerNorm(nn.Module):
         """tf.contrib.layers.layer_norm: normalise each sample over all its values, then
@@ -334,6 +346,10 @@ def build_model(weights: dict[str, np.ndarray]):
             shape = x.shape[1:]
             return torch.relu_(F.layer_norm(x, shape, self.gamma.expand(shape),
                                             self.beta.expand(shape), eps=1e-12))
+
+    # the voxels' flat indices in _BLOCKED order
+    order = torch.arange(2048).reshape((2,) * 11).permute([a - 1 for a in _BLOCKED[1:]]
+                                                          ).reshape(-1)
 
     class ForceNet(nn.Module):
         def __init__(self):
@@ -357,11 +373,8 @@ def build_model(weights: dict[str, np.ndarray]):
             conv_a, conv_b, conv2, conv3, conv4, fc1, fc2, fc3 = self.layers
             ln_a, ln_b, ln2, ln3, ln4, ln5, ln6 = self.norms
 
-            def blocked(grid):  # (n, 16, 16, 8) -> (n x 256 cells, 8 voxels of a patch)
-                return grid.reshape(n, *(2,) * 11).permute(_BLOCKED).reshape(n * 256, 8)
-
-            a = ln_a(conv_a(blocked(electrodes)).view(n, 256, -1))   # (n, 8 x 8 x 4, 64)
-            b = ln_b(conv_b(blocked(contact)).view(n, 256, -1))
+            a = ln_a(conv_a(_blocked(electrodes, order)).view(n, 256, -1))  # (n, 8x8x4, 64)
+            b = ln_b(conv_b(_blocked(contact, order)).view(n, 256, -1))
             ca = a.shape[-1]
             x = conv2(b.reshape(n * 32, -1), slice(ca, None),        # merge: Conv_2 on A ++ B
                       conv2(a.reshape(n * 32, -1), slice(0, ca)))

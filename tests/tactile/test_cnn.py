@@ -366,3 +366,31 @@ def test_the_gradient_products_by_onednn_equal_float64():
         assert got.dtype == torch.float32 and got.shape == (m, n)
         assert torch.allclose(got.double(), want, rtol=0, atol=1e-4 * want.abs().max())
         assert torch.equal(_mm(a.t().double(), b.double()), want)   # float64: the plain product
+
+
+def test_addmm_by_onednn_and_its_gradients_equal_float64_autograd():
+    """``addmm`` (the force network's layers: oneDNN's product and gradients in float32)
+    against torch.addmm's autograd in float64: a bias row and a full (n, out) term, the weight
+    gradient with the input wider and narrower than the output (the two arrangements it picks
+    between); in float64 it is torch.addmm itself, bit for bit."""
+    from stages.tactile.cnn import _onednn_ok, addmm
+
+    g = torch.Generator().manual_seed(4)
+    for n, k, m, full in ((300, 64, 8, False), (300, 8, 64, False), (41, 24, 24, True)):
+        x, w = torch.randn(n, k, generator=g), torch.randn(k, m, generator=g)
+        add = torch.randn(n, m, generator=g) if full else torch.randn(m, generator=g)
+        go = torch.randn(n, m, generator=g)
+        leaves = [t.clone().requires_grad_(True) for t in (add, x, w)]
+        assert _onednn_ok(*leaves)
+        out = addmm(*leaves)
+        got = torch.autograd.grad(out, leaves, go)
+        ref_leaves = [t.double().requires_grad_(True) for t in (add, x, w)]
+        ref_out = torch.addmm(*ref_leaves)
+        ref = torch.autograd.grad(ref_out, ref_leaves, go.double())
+        scale = float(ref_out.abs().max())
+        assert torch.allclose(out.double(), ref_out, rtol=0, atol=1e-5 * scale)
+        for name, a, b in zip(("add", "x", "w"), got, ref, strict=True):
+            assert a.shape == b.shape and a.dtype == torch.float32, name
+            tol = 1e-5 * float(b.abs().max())
+            assert torch.allclose(a.double(), b, rtol=0, atol=tol), (name, n, k)
+        assert torch.equal(addmm(*ref_leaves), ref_out)          # float64: torch.addmm
