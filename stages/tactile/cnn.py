@@ -136,24 +136,24 @@ def patches(x: torch.Tensor, conv: nn.Conv2d, out_hw: tuple[int, int]) -> torch.
                          ).reshape(n * oh * ow, k * k * c)
 
 
+def _onednn_ok(*ts: torch.Tensor) -> bool:
+    """Whether oneDNN's float32 CPU kernels take these tensors: float32 on the CPU, outside
+    autocast, in a torch built with oneDNN (``_mm``, ``addmm`` and conv3's gradient path)."""
+    return (all(t.device.type == "cpu" and t.dtype == torch.float32 for t in ts)
+            and torch.backends.mkldnn.is_available() and not torch.is_autocast_enabled("cpu"))
+
+
 def _mm(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     """``a @ b``; in float32 on the CPU by oneDNN's matrix product (its inner-product
-    primitive, which takes the transposed views as they are), not MKL's. Under ``isa =
+    primitive, which copies a transposed ``a`` before the product but takes a transposed ``b``
+    as it is), not MKL's. Under ``isa =
     "portable"`` MKL runs its compatible branch (MKL_CBWR), 2-4x slower at these shapes, while
     oneDNN's JIT kernels are pinned to AVX2 as its convolutions are (pipeline/process.py): as
     fast as MKL's own dispatch (conv3's weight product 16.6 ms against 42.5, AMD EPYC, one
     thread) under the same pin as every other kernel of the step. Elsewhere the plain product."""
-    if (a.device.type == "cpu" and a.dtype == torch.float32 and b.dtype == torch.float32
-            and torch.backends.mkldnn.is_available()):
+    if _onednn_ok(a, b):
         return torch.ops.mkldnn._linear_pointwise(a, b.t(), None, "none", [], "")
     return a @ b
-
-
-def _onednn_ok(*ts: torch.Tensor) -> bool:
-    """Whether ``_mm`` takes oneDNN's product for these tensors (float32 on the CPU, outside
-    autocast)."""
-    return (all(t.device.type == "cpu" and t.dtype == torch.float32 for t in ts)
-            and torch.backends.mkldnn.is_available() and not torch.is_autocast_enabled("cpu"))
 
 
 class _Addmm(torch.autograd.Function):
@@ -171,8 +171,9 @@ class _Addmm(torch.autograd.Function):
         grad_x = _mm(g, w.t()) if ctx.needs_input_grad[1] else None
         grad_w = None
         if ctx.needs_input_grad[2]:
-            # x^T g with the narrower of the two as the transposed operand, which oneDNN copies
-            # (2-3x the product's time for the wider one; measured on the force network's shapes)
+            # x^T g with the narrower of the two as the transposed first operand, which oneDNN
+            # copies (one thread, AMD EPYC: 9.3 against 13.6 ms on Conv_2's (8192, 512) input,
+            # 2.2 against 6.4 ms on Conv's (65536, 8) the other way round)
             grad_w = _mm(g.t(), x).t() if x.shape[1] > g.shape[1] else _mm(x.t(), g)
         grad_add = g.sum_to_size(ctx.add_shape) if ctx.needs_input_grad[0] else None
         return grad_add, grad_x, grad_w
@@ -263,9 +264,7 @@ class TactileCNN(nn.Module):
 
     def _conv(self, conv: nn.Conv2d, x: torch.Tensor, gemm_input: bool) -> torch.Tensor:
         if (self.conv_grad == "gemm" and conv is self.conv3 and torch.is_grad_enabled()
-                and conv.weight.requires_grad
-                and x.device.type == "cpu" and x.dtype == torch.float32
-                and not torch.is_autocast_enabled("cpu")):
+                and conv.weight.requires_grad and _onednn_ok(x)):
             return _GemmGradConv.apply(x, conv.weight, conv.bias, conv, gemm_input)
         return conv(x)
 

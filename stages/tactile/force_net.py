@@ -285,9 +285,17 @@ def in_plane_angle(force_bt: np.ndarray, contact_angle: float) -> np.ndarray:
 _BLOCKED = (0, 1, 5, 2, 6, 9, 3, 7, 10, 4, 8, 11)
 
 
+def _blocked_order():
+    """The grid's 2,048 voxels' flat indices in _BLOCKED order (what ``_blocked`` gathers)."""
+    import torch
+
+    return torch.arange(2048).reshape((2,) * 11).permute([a - 1 for a in _BLOCKED[1:]]
+                                                         ).reshape(-1)
+
+
 def _blocked(grid, order):
-    """(n, 16, 16, 8) grids -> (n x 256 cells, 8 voxels of a patch): one gather by ``order``,
-    the voxels' flat indices in _BLOCKED order (the same values as
+    """(n, 16, 16, 8) grids -> (n x 256 cells, 8 voxels of a patch): one gather by ``order``
+    (``_blocked_order()``; the same values as
     ``grid.reshape(n, *(2,) * 11).permute(_BLOCKED)``, whose strided copy took ~30x longer)."""
     import torch
 
@@ -347,9 +355,7 @@ def build_model(weights: dict[str, np.ndarray]):
             return torch.relu_(F.layer_norm(x, shape, self.gamma.expand(shape),
                                             self.beta.expand(shape), eps=1e-12))
 
-    # the voxels' flat indices in _BLOCKED order
-    order = torch.arange(2048).reshape((2,) * 11).permute([a - 1 for a in _BLOCKED[1:]]
-                                                          ).reshape(-1)
+    order = _blocked_order()
 
     class ForceNet(nn.Module):
         def __init__(self):

@@ -177,10 +177,8 @@ def test_the_blocked_gather_is_the_twelve_axis_permute():
     """The grids' nested 2 x 2 x 2 blocks by one gather equal the permute they replace."""
     import torch
 
-    from stages.tactile.force_net import _BLOCKED, _blocked
+    from stages.tactile.force_net import _BLOCKED, _blocked, _blocked_order
 
     grid = torch.randn(3, 16, 16, 8, generator=torch.Generator().manual_seed(1))
-    order = torch.arange(2048).reshape((2,) * 11).permute([a - 1 for a in _BLOCKED[1:]]
-                                                          ).reshape(-1)
     want = grid.reshape(3, *(2,) * 11).permute(_BLOCKED).reshape(3 * 256, 8)
-    assert torch.equal(_blocked(grid, order), want)
+    assert torch.equal(_blocked(grid, _blocked_order()), want)
